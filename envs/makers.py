@@ -1,0 +1,153 @@
+"""Build one task for three consumers: gymnasium, an SB3 VecEnv, a TorchRL EnvBase.
+
+The same id gives the same observation and action shapes, the same reward and the same
+horizon in all three; for the same seed and the same actions, the same observations.
+Observations are float32 everywhere: gymnasium's ``DtypeObservation`` on the gymnasium
+side, TorchRL's ``DoubleToFloat`` on the TorchRL side.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from .registry import get_task
+
+_LQR_ENTRY_POINT = "pg_ext.envs.lqr:LQREnv"
+
+
+def register_gym_envs() -> None:
+    """Register the LQR with gymnasium and dm-control (through Shimmy); idempotent."""
+    if "pg_ext/LQR-dean-v0" not in gym.registry:
+        gym.register("pg_ext/LQR-dean-v0", entry_point=_LQR_ENTRY_POINT)
+    if "dm_control/cartpole-swingup-v0" not in gym.registry:
+        import shimmy
+
+        gym.register_envs(shimmy)
+
+
+def _float32_observations(env: gym.Env) -> gym.Env:
+    """Cast a Box observation to float32 (SB3 and TorchRL both expect it)."""
+    if env.observation_space.dtype != np.float32:
+        env = gym.wrappers.DtypeObservation(env, np.float32)
+    return env
+
+
+def _build_gym_env(task_id: str, **kwargs: Any) -> gym.Env:
+    """Construct the gymnasium env of a task, unseeded (picklable for SubprocVecEnv)."""
+    spec = get_task(task_id)
+    register_gym_envs()
+    env = gym.make(spec.gym_id, **kwargs)
+    if spec.source == "dmc":
+        # dm-control observes a dict of named parts; gymnasium's Dict space sorts its keys,
+        # so the flat vector is the parts in key order (the same order CatTensors uses).
+        env = gym.wrappers.FlattenObservation(env)
+    return _float32_observations(env)
+
+
+def make_gym_env(task_id: str, seed: int | None = None, **kwargs: Any) -> gym.Env:
+    """A gymnasium env with a flat float32 Box observation for ``task_id``.
+
+    dm-control tasks come through Shimmy with their observation dict flattened by
+    gymnasium's ``FlattenObservation``. With a seed, the env is reset once with it (and its
+    action space seeded), so the first ``reset()`` without a seed continues that stream.
+
+    :param task_id: a registered id, see :func:`pg_ext.envs.list_tasks`
+    :param seed: seed of the env's random number generator
+    :param kwargs: passed to the env's constructor (``gymnasium.make``)
+    """
+    env = _build_gym_env(task_id, **kwargs)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
+
+
+def make_vec_env(
+    task_id: str,
+    n_envs: int = 1,
+    seed: int | None = None,
+    vec_env_cls: type | None = None,
+    *,
+    monitor_dir: str | None = None,
+    wrapper_class: Callable[[gym.Env], gym.Env] | None = None,
+    vec_env_kwargs: dict[str, Any] | None = None,
+    **kwargs: Any,
+):
+    """An SB3 VecEnv of ``n_envs`` copies of ``task_id``, built with SB3's ``make_vec_env``.
+
+    Each copy is ``Monitor``-wrapped (episode returns reach ``ep_info_buffer``); copy i is
+    seeded with ``seed + i``, as SB3 does.
+
+    :param task_id: a registered id, see :func:`pg_ext.envs.list_tasks`
+    :param n_envs: number of copies
+    :param seed: seed of copy 0
+    :param vec_env_cls: ``DummyVecEnv`` (default) or ``SubprocVecEnv``
+    :param monitor_dir: where Monitor writes its csv files (None: nowhere)
+    :param wrapper_class: a wrapper applied after Monitor, as in SB3's ``make_vec_env``
+    :param vec_env_kwargs: passed to the VecEnv class
+    :param kwargs: passed to each env's constructor
+    """
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    get_task(task_id)  # fail early, in this process, on an unknown id
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1; got {n_envs}")
+    return sb3_make_vec_env(
+        functools.partial(_build_gym_env, task_id),
+        n_envs=n_envs,
+        seed=seed,
+        vec_env_cls=vec_env_cls,
+        monitor_dir=monitor_dir,
+        wrapper_class=wrapper_class,
+        env_kwargs=kwargs,
+        vec_env_kwargs=vec_env_kwargs,
+    )
+
+
+def _build_torchrl_env(task_id: str, **kwargs: Any):
+    """One TorchRL env of a task with its transforms: observation under ``"observation"``."""
+    from torchrl.envs import CatTensors, Compose, DMControlEnv, DoubleToFloat, GymEnv, StepCounter, TransformedEnv
+
+    spec = get_task(task_id)
+    if spec.source == "dmc":
+        base = DMControlEnv(*spec.dmc_domain_task, **kwargs)
+        obs_keys = list(base.observation_spec.keys())
+        # concatenate dm-control's named parts in sorted key order, as gymnasium flattens them
+        transforms = [CatTensors(in_keys=obs_keys, out_key="observation", unsqueeze_if_oor=True)]
+    else:
+        register_gym_envs()
+        base = GymEnv(spec.gym_id, **kwargs)
+        transforms = []
+    transforms += [DoubleToFloat(), StepCounter(max_steps=spec.horizon)]
+    return TransformedEnv(base, Compose(*transforms))
+
+
+def make_torchrl_env(task_id: str, num_workers: int = 1, seed: int | None = None, **kwargs: Any):
+    """A TorchRL ``EnvBase`` for ``task_id``; a ``ParallelEnv`` when ``num_workers > 1``.
+
+    dm-control tasks use TorchRL's ``DMControlEnv`` with the observation parts concatenated
+    by ``CatTensors``; gymnasium tasks use ``GymEnv``. Observations are float32
+    (``DoubleToFloat``) under ``"observation"``, and a ``StepCounter`` truncates at the
+    task's horizon.
+
+    :param task_id: a registered id, see :func:`pg_ext.envs.list_tasks`
+    :param num_workers: number of env copies, each in its own process when > 1
+    :param seed: passed to ``set_seed`` (worker i of a ParallelEnv gets a seed derived from it)
+    :param kwargs: passed to ``DMControlEnv`` or ``GymEnv``
+    """
+    get_task(task_id)
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1; got {num_workers}")
+    if num_workers == 1:
+        env = _build_torchrl_env(task_id, **kwargs)
+    else:
+        from torchrl.envs import EnvCreator, ParallelEnv
+
+        env = ParallelEnv(num_workers, EnvCreator(functools.partial(_build_torchrl_env, task_id, **kwargs)))
+    if seed is not None:
+        env.set_seed(seed)
+    return env

@@ -1,0 +1,1 @@
+"""Gradient-quality diagnostics: not built yet, see issue 8."""

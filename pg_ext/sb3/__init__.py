@@ -1,0 +1,1 @@
+"""Stable-Baselines3 algorithms (CEM, LSRS, PG, QVAC): not built yet, see issue 4."""
