@@ -9,6 +9,8 @@ side, TorchRL's ``DoubleToFloat`` on the TorchRL side.
 from __future__ import annotations
 
 import functools
+import os
+import warnings
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -19,27 +21,41 @@ from .registry import get_task
 _LQR_ENTRY_POINT = "pg_ext.envs.lqr:LQREnv"
 
 
-def register_gym_envs() -> None:
-    """Register the LQR with gymnasium and dm-control (through Shimmy); idempotent."""
+def register_gym_envs(dm_control: bool = False) -> None:
+    """Register the LQR with gymnasium and, on request, dm-control through Shimmy; idempotent.
+
+    dm-control is registered only when a dm-control task is built: importing it is slow
+    and, without a display, it needs an offscreen GL backend (``MUJOCO_GL=egl`` is set
+    when no display is present and the variable is unset).
+    """
     if "pg_ext/LQR-dean-v0" not in gym.registry:
         gym.register("pg_ext/LQR-dean-v0", entry_point=_LQR_ENTRY_POINT)
-    if "dm_control/cartpole-swingup-v0" not in gym.registry:
+    if dm_control and "dm_control/cartpole-swingup-v0" not in gym.registry:
+        _headless_gl_default()
         import shimmy
 
         gym.register_envs(shimmy)
 
 
+def _headless_gl_default() -> None:
+    if "DISPLAY" not in os.environ:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+
+
 def _float32_observations(env: gym.Env) -> gym.Env:
     """Cast a Box observation to float32 (SB3 and TorchRL both expect it)."""
     if env.observation_space.dtype != np.float32:
-        env = gym.wrappers.DtypeObservation(env, np.float32)
+        with warnings.catch_warnings():
+            # the cast of infinite float64 bounds to float32 is exact; gymnasium warns anyway
+            warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32.*")
+            env = gym.wrappers.DtypeObservation(env, np.float32)
     return env
 
 
 def _build_gym_env(task_id: str, **kwargs: Any) -> gym.Env:
     """Construct the gymnasium env of a task, unseeded (picklable for SubprocVecEnv)."""
     spec = get_task(task_id)
-    register_gym_envs()
+    register_gym_envs(dm_control=spec.source == "dmc")
     env = gym.make(spec.gym_id, **kwargs)
     if spec.source == "dmc":
         # dm-control observes a dict of named parts; gymnasium's Dict space sorts its keys,
@@ -114,6 +130,7 @@ def _build_torchrl_env(task_id: str, **kwargs: Any):
 
     spec = get_task(task_id)
     if spec.source == "dmc":
+        _headless_gl_default()
         base = DMControlEnv(*spec.dmc_domain_task, **kwargs)
         obs_keys = list(base.observation_spec.keys())
         # concatenate dm-control's named parts in sorted key order, as gymnasium flattens them
