@@ -1,0 +1,609 @@
+"""Evaluating a population of parameter vectors on a pool of environments: the hot loop.
+
+CEM (8.7) and least-squares random search (8.6) need J-hat(theta^i) (8.5) for many
+parameter vectors theta^i at once. This module runs those rollouts:
+
+- a *population* is a list of :class:`Candidate` s, each named by integers (a noise
+  index and a sign) on top of a base vector, so a worker rebuilds theta^i from
+  :class:`~pg_ext.core.search.SharedNoise` without receiving it;
+- a *job* is one episode of one candidate under a fixed env seed; the results of a job
+  depend on nothing else, so the population's results are the same whatever the number
+  of envs, workers or backends that ran it;
+- :func:`evaluate_jobs` runs jobs on a pool of gymnasium envs in one process: each step
+  computes the actions of every live env in one batched call (one numpy matmul for a
+  linear policy, one vmapped torch forward for an MLP) and then steps the envs;
+- :class:`ProcessPoolEvaluator` splits jobs over worker processes that build their own
+  envs; ``pg_ext.core.ray_backend`` does the same over Ray actors.
+
+Observation statistics (for ARS V2's state normalisation) are gathered per job as sums
+and merged in job order, so they too do not depend on how the jobs were spread.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .normalization import RunningObservationStats, merge_moments
+from .search import SharedNoise
+
+# ------------------------------------------------------------------------------------
+# Policies evaluated in batch: parameters (n, p) and observations (n, d) -> actions
+# ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LinearPolicyHead:
+    """A batch of linear policies u = W x (+ b), W of shape (act_dim, obs_dim).
+
+    The flat parameter vector is ``W.ravel()`` (row-major) followed by ``b`` when
+    ``bias``. Continuous actions are clipped to ``[low, high]`` where those are finite;
+    with ``discrete`` the action is the argmax of the ``act_dim`` outputs.
+    """
+
+    obs_dim: int
+    act_dim: int
+    bias: bool = False
+    discrete: bool = False
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+
+    @property
+    def n_params(self) -> int:
+        return self.act_dim * self.obs_dim + (self.act_dim if self.bias else 0)
+
+    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Actions of policies ``params[i]`` at observations ``obs[i]``: one matmul for the batch."""
+        n = obs.shape[0]
+        weights = params[:, : self.act_dim * self.obs_dim].reshape(n, self.act_dim, self.obs_dim)
+        out = np.matmul(weights, obs[:, :, None])[:, :, 0]
+        if self.bias:
+            out += params[:, self.act_dim * self.obs_dim :]
+        if self.discrete:
+            return out.argmax(axis=1)
+        if self.low is not None:  # two ufuncs: cheaper than np.clip's Python wrapper
+            np.minimum(out, self.high, out=out)
+            np.maximum(out, self.low, out=out)
+        return out
+
+
+class TorchPolicyHead:
+    """A batch of copies of one torch module, each with its own flat parameter vector.
+
+    ``module(obs) -> action`` must be deterministic (e.g. the mean of a Gaussian policy).
+    Actions for the whole pool come from one ``torch.func.vmap`` of ``functional_call``
+    under ``no_grad``; discrete modules output logits and the action is their argmax.
+    """
+
+    def __init__(self, module, discrete: bool = False, low: np.ndarray | None = None, high: np.ndarray | None = None):
+        import torch
+
+        self.module = module
+        self.discrete = discrete
+        self.low, self.high = low, high
+        self._names = [name for name, _ in module.named_parameters()]
+        self._shapes = [p.shape for _, p in module.named_parameters()]
+        self._sizes = [p.numel() for _, p in module.named_parameters()]
+        self._dtype = next(module.parameters()).dtype
+
+        def call(params, obs):
+            return torch.func.functional_call(module, params, (obs,))
+
+        self._batched = torch.func.vmap(call)
+
+    @property
+    def n_params(self) -> int:
+        return sum(self._sizes)
+
+    def flat_parameters(self) -> np.ndarray:
+        """The module's current parameters as one float64 vector (the order ``actions`` uses)."""
+        return np.concatenate([p.detach().cpu().double().numpy().ravel() for p in self.module.parameters()])
+
+    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            flat = torch.as_tensor(params, dtype=self._dtype)
+            pieces = torch.split(flat, self._sizes, dim=1)
+            batched = {name: piece.reshape(-1, *shape) for name, piece, shape in zip(self._names, pieces, self._shapes)}
+            out = self._batched(batched, torch.as_tensor(obs, dtype=self._dtype)).double().numpy()
+        if self.discrete:
+            return out.argmax(axis=1)
+        if self.low is not None:
+            np.clip(out, self.low, self.high, out=out)
+        return out
+
+
+def make_linear_head(observation_space, action_space, bias: bool = False) -> LinearPolicyHead:
+    """A :class:`LinearPolicyHead` for gymnasium spaces (flat Box observations; Box or Discrete actions)."""
+    from gymnasium import spaces
+
+    if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1):
+        raise ValueError(f"a linear policy needs a flat Box observation space; got {observation_space}")
+    obs_dim = observation_space.shape[0]
+    if isinstance(action_space, spaces.Discrete):
+        return LinearPolicyHead(obs_dim, int(action_space.n), bias=bias, discrete=True)
+    if isinstance(action_space, spaces.Box) and len(action_space.shape) == 1:
+        low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
+        bounded = np.isfinite(low).all() and np.isfinite(high).all()
+        return LinearPolicyHead(
+            obs_dim, action_space.shape[0], bias=bias, low=low if bounded else None, high=high if bounded else None
+        )
+    raise ValueError(f"a linear policy needs a Box or Discrete action space; got {action_space}")
+
+
+# ------------------------------------------------------------------------------------
+# Candidates and jobs
+# ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """theta = base + sign * scale * direction(noise_index); ``noise_index=None`` is base itself."""
+
+    noise_index: int | None = None
+    sign: float = 0.0
+
+
+@dataclass
+class Population:
+    """A population named by integers: base vector, noise source, scale and candidates.
+
+    ``scale`` is a scalar (sigma of (8.6)) or a per-coordinate std (CEM's diagonal
+    Gaussian). Workers receive this object (small: base, scale and integers) and rebuild
+    every candidate with :meth:`parameters`.
+    """
+
+    base: np.ndarray
+    scale: float | np.ndarray
+    noise_seed: int
+    candidates: list[Candidate]
+
+    def parameters(self, which: Sequence[int] | None = None) -> np.ndarray:
+        """theta^i for candidates ``which`` (default all), shape ``(len(which), p)``."""
+        which = range(len(self.candidates)) if which is None else which
+        noise = SharedNoise(self.noise_seed, self.base.shape[0])
+        rows = []
+        for i in which:
+            cand = self.candidates[i]
+            if cand.noise_index is None or cand.sign == 0.0:
+                rows.append(self.base.copy())
+            else:
+                rows.append(self.base + cand.sign * np.asarray(self.scale) * noise.direction(cand.noise_index))
+        return np.stack(rows) if rows else np.empty((0, self.base.shape[0]))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode of candidate ``candidate`` from an env reset with ``seed``."""
+
+    candidate: int
+    episode: int
+    seed: int
+
+
+@dataclass
+class JobResult:
+    """What one episode gave: its return (raw and with the reward offset), length and state sums."""
+
+    job: Job
+    episode_return: float  # sum of env rewards
+    shaped_return: float  # sum of (reward + reward_offset): what the search maximises
+    length: int
+    obs_sum: np.ndarray
+    obs_sumsq: np.ndarray
+
+
+@dataclass
+class PopulationResult:
+    """Per-candidate results of a population, assembled in job order.
+
+    ``returns`` (n_candidates,) is the mean over episodes of the shaped return (J-hat of
+    (8.5), with the alive-bonus offset); ``episode_returns`` and ``lengths`` are
+    (n_candidates, episodes) with the raw env returns; ``obs_stats`` merges the states of
+    every job in job order; ``timesteps`` counts every env step taken.
+    """
+
+    returns: np.ndarray
+    episode_returns: np.ndarray
+    lengths: np.ndarray
+    obs_stats: RunningObservationStats
+    timesteps: int
+
+
+class EvaluationError(RuntimeError):
+    """An env or worker failed; the message names the task, the seed and the candidate."""
+
+
+def make_jobs(n_candidates: int, episodes: int, seeds: np.ndarray) -> list[Job]:
+    """Jobs in canonical order (candidate-major). ``seeds`` has shape (n_candidates, episodes)."""
+    seeds = np.asarray(seeds, dtype=np.int64)
+    if seeds.shape != (n_candidates, episodes):
+        raise ValueError(f"seeds must have shape (n_candidates, episodes) = ({n_candidates}, {episodes}); got {seeds.shape}")
+    return [Job(c, e, int(seeds[c, e])) for c in range(n_candidates) for e in range(episodes)]
+
+
+def assemble(results: Sequence[JobResult], n_candidates: int, episodes: int, obs_dim: int) -> PopulationResult:
+    """Gather job results into a :class:`PopulationResult`; every job must be present exactly once.
+
+    A partial population never passes for a full one: a missing or duplicated job raises.
+    """
+    shaped = np.full((n_candidates, episodes), np.nan)
+    raw = np.full((n_candidates, episodes), np.nan)
+    lengths = np.zeros((n_candidates, episodes), dtype=np.int64)
+    seen = np.zeros((n_candidates, episodes), dtype=bool)
+    by_job: dict[tuple[int, int], JobResult] = {}
+    for res in results:
+        key = (res.job.candidate, res.job.episode)
+        if seen[key]:
+            raise EvaluationError(f"job {key} was reported twice")
+        seen[key] = True
+        by_job[key] = res
+        shaped[key], raw[key], lengths[key] = res.shaped_return, res.episode_return, res.length
+    if not seen.all():
+        missing = [tuple(int(v) for v in idx) for idx in np.argwhere(~seen)[:5]]
+        raise EvaluationError(f"population incomplete: {int((~seen).sum())} of {seen.size} episodes missing, e.g. {missing}")
+    stats = RunningObservationStats(obs_dim)
+    for c in range(n_candidates):
+        for e in range(episodes):
+            res = by_job[(c, e)]
+            mean, var = _moments(res.obs_sum, res.obs_sumsq, res.length)
+            stats.count, stats.mean, stats.var = merge_moments(stats.count, stats.mean, stats.var, res.length, mean, var)
+    return PopulationResult(shaped.mean(axis=1), raw, lengths, stats, int(lengths.sum()))
+
+
+def _moments(obs_sum: np.ndarray, obs_sumsq: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, variance) of one episode's states from their sums."""
+    mean = obs_sum / count
+    var = np.maximum(obs_sumsq / count - mean * mean, 0.0)
+    return mean, var
+
+
+# ------------------------------------------------------------------------------------
+# The in-process pool: the hot loop
+# ------------------------------------------------------------------------------------
+
+
+@dataclass
+class Normalizer:
+    """Fixed observation statistics applied during one population's rollouts (ARS V2)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def from_stats(cls, stats: RunningObservationStats) -> "Normalizer":
+        return cls(stats.mean.copy(), stats.std.copy())
+
+
+def evaluate_jobs(
+    envs: Sequence[Any],
+    head: LinearPolicyHead | TorchPolicyHead,
+    parameters: np.ndarray,
+    jobs: Sequence[Job],
+    normalizer: Normalizer | None = None,
+    reward_offset: float = 0.0,
+    task: str = "env",
+    max_episode_steps: int | None = None,
+    on_step: Callable[[int], bool] | None = None,
+) -> list[JobResult]:
+    """Run ``jobs`` on a pool of gymnasium envs; the actions of all live envs come from one batched call.
+
+    Each env takes the next job when its episode ends (reset with the job's seed). Per
+    step: normalise the pool's observations (one op), compute all actions
+    (``head.actions``, one matmul), step each env, accumulate rewards and state sums.
+
+    :param envs: gymnasium envs (any wrappers); at most ``len(jobs)`` are used
+    :param head: the batched policy
+    :param parameters: (n_candidates, p); job j uses row ``jobs[j].candidate``
+    :param normalizer: fixed (mean, std) applied to observations before the policy
+    :param reward_offset: added to every reward for the shaped return (ARS's alive-bonus
+        correction, e.g. -1 on Hopper)
+    :param task: the task's name, for error messages
+    :param max_episode_steps: truncate episodes here (None: the env's own horizon)
+    :param on_step: called with the number of env steps just taken; returning False stops
+        the evaluation early (an SB3 callback asking to stop), which raises
+        :class:`EvaluationStopped`
+    :return: one :class:`JobResult` per job, in the order the jobs finished
+    """
+    if len(envs) == 0:
+        raise ValueError("evaluate_jobs needs at least one env")
+    obs_dim = int(np.prod(envs[0].observation_space.shape))
+    pool = list(envs[: len(jobs)])
+    n = len(pool)
+    pending = list(reversed(jobs))  # pop() takes jobs in order
+    # Per-env scalars live in Python lists: numpy scalar arithmetic would cost more than
+    # the bookkeeping it does. Per-pool arrays are touched once per step for all envs.
+    job_of: list[Job | None] = [None] * n
+    ret_raw = [0.0] * n
+    steps = [0] * n
+    obs_buf = np.zeros((n, obs_dim))
+    obs_sum = np.zeros((n, obs_dim))
+    obs_sumsq = np.zeros((n, obs_dim))
+    pool_params = np.zeros((n, parameters.shape[1]))
+    live: list[int] = []
+    finished: list[JobResult] = []
+    horizon = max_episode_steps if max_episode_steps is not None else math.inf
+
+    def start(i: int) -> bool:
+        """Give env i the next job; False when none is left."""
+        if not pending:
+            job_of[i] = None
+            return False
+        job = pending.pop()
+        try:
+            obs, _ = pool[i].reset(seed=job.seed)
+        except Exception as err:  # noqa: BLE001 - re-raised with the job named
+            raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
+        job_of[i] = job
+        pool_params[i] = parameters[job.candidate]
+        obs_buf[i] = obs
+        ret_raw[i], steps[i] = 0.0, 0
+        obs_sum[i] = 0.0
+        obs_sumsq[i] = 0.0
+        return True
+
+    live = [i for i in range(n) if start(i)]
+    while live:
+        # slices, not fancy indexing, while the whole pool is busy (the usual case)
+        rows = slice(None) if len(live) == n else live
+        obs = obs_buf[rows]
+        if not np.isfinite(obs).all():
+            bad = live[int(np.flatnonzero(~np.isfinite(obs).all(axis=1))[0])]
+            job = job_of[bad]
+            raise EvaluationError(
+                f"{task}: non-finite observation at step {steps[bad]} of candidate {job.candidate} (seed {job.seed})"
+            )
+        obs_sum[rows] += obs
+        obs_sumsq[rows] += obs * obs
+        if normalizer is not None:
+            obs = (obs - normalizer.mean) / normalizer.std
+        actions = head.actions(pool_params[rows], obs)
+        still_live = []
+        for k, i in enumerate(live):
+            try:
+                next_obs, reward, terminated, truncated, _ = pool[i].step(actions[k])
+            except Exception as err:  # noqa: BLE001 - re-raised with the job named
+                job = job_of[i]
+                raise EvaluationError(
+                    f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
+                ) from err
+            if not math.isfinite(reward):
+                job = job_of[i]
+                raise EvaluationError(
+                    f"{task}: non-finite reward {reward} at step {steps[i]} of candidate {job.candidate} (seed {job.seed})"
+                )
+            ret_raw[i] += reward
+            steps[i] += 1
+            if terminated or truncated or steps[i] >= horizon:
+                job = job_of[i]
+                finished.append(
+                    JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * steps[i], steps[i],
+                              obs_sum[i].copy(), obs_sumsq[i].copy())
+                )
+                if start(i):
+                    still_live.append(i)
+            else:
+                obs_buf[i] = next_obs
+                still_live.append(i)
+        if on_step is not None and on_step(len(live)) is False:
+            raise EvaluationStopped(len(finished))
+        live = still_live
+    return finished
+
+
+class EvaluationStopped(Exception):
+    """A callback asked to stop in the middle of a population; the partial population is dropped."""
+
+
+# ------------------------------------------------------------------------------------
+# Worker processes
+# ------------------------------------------------------------------------------------
+
+
+def _env_factory(env_spec) -> Callable[[], Any]:
+    """A picklable env builder from a pg_ext task id, a gymnasium id or a callable."""
+    if callable(env_spec):
+        return env_spec
+    if isinstance(env_spec, str):
+        return _TaskOrGymEnv(env_spec)
+    raise ValueError(
+        "worker processes build their own envs: give a pg_ext task id, a gymnasium id or a picklable "
+        f"env factory, not {type(env_spec).__name__}"
+    )
+
+
+@dataclass(frozen=True)
+class _TaskOrGymEnv:
+    env_id: str
+
+    def __call__(self):
+        import gymnasium as gym
+
+        from pg_ext.envs import TASKS, make_gym_env
+
+        if self.env_id in TASKS:
+            return make_gym_env(self.env_id)
+        return gym.make(self.env_id)
+
+
+@dataclass
+class _WorkItem:
+    population: Population
+    rows: list[int]  # candidates whose parameters this worker needs
+    jobs: list[Job]
+    normalizer: Normalizer | None
+    reward_offset: float
+    max_episode_steps: int | None
+
+
+def _worker_main(conn, env_factory, n_envs: int, head, task: str) -> None:
+    """A worker: builds its envs once, then evaluates work items until told to stop."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    envs = [env_factory() for _ in range(n_envs)]
+    while True:
+        item = conn.recv()
+        if item is None:
+            break
+        try:
+            params = np.zeros((len(item.population.candidates), item.population.base.shape[0]))
+            params[item.rows] = item.population.parameters(item.rows)
+            results = evaluate_jobs(envs, head, params, item.jobs, item.normalizer, item.reward_offset, task,
+                                    item.max_episode_steps)
+            conn.send(("ok", results))
+        except Exception as err:  # noqa: BLE001 - sent back to the parent, which raises
+            conn.send(("error", f"{type(err).__name__}: {err}"))
+    for env in envs:
+        env.close()
+
+
+class ProcessPoolEvaluator:
+    """Evaluate populations over ``n_workers`` persistent processes, each with its own envs.
+
+    Jobs are dealt to workers round-robin by candidate, so each worker rebuilds only its
+    candidates' vectors from the shared noise seed. Results are assembled in job order, so
+    the outcome is the same as in one process. A worker that dies or raises stops the
+    evaluation with an :class:`EvaluationError` naming the task, and the candidates and
+    seeds it held; with ``retry=True`` its jobs are run once more on a fresh worker first.
+
+    :param env_spec: a pg_ext task id, a gymnasium id, or a picklable factory returning an env
+    :param head: the batched policy (picklable: a :class:`LinearPolicyHead`, or a
+        :class:`TorchPolicyHead` of a picklable module)
+    :param n_workers: worker processes
+    :param envs_per_worker: envs each worker steps in one pool
+    :param task: a name for error messages (defaults to ``env_spec`` when it is a string)
+    :param retry: rerun a failed worker's jobs once on a fresh worker before raising
+    """
+
+    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
+                 retry: bool = False, start_method: str = "spawn"):
+        import multiprocessing as mp
+
+        if n_workers < 1:
+            raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        self._factory = _env_factory(env_spec)
+        self.head = head
+        self.n_workers = n_workers
+        self.envs_per_worker = envs_per_worker
+        self.task = task or (env_spec if isinstance(env_spec, str) else getattr(env_spec, "__name__", "env"))
+        self.retry = retry
+        self._ctx = mp.get_context(start_method)
+        self._workers = [self._spawn() for _ in range(n_workers)]
+
+    def _spawn(self):
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(
+            target=_worker_main, args=(child, self._factory, self.envs_per_worker, self.head, self.task), daemon=True
+        )
+        proc.start()
+        child.close()
+        return proc, parent
+
+    def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
+                 reward_offset: float = 0.0, max_episode_steps: int | None = None) -> PopulationResult:
+        n_cand = len(population.candidates)
+        jobs = make_jobs(n_cand, episodes, seeds)
+        shares: list[list[Job]] = [[] for _ in range(self.n_workers)]
+        for job in jobs:
+            shares[job.candidate % self.n_workers].append(job)
+        items = [
+            _WorkItem(population, sorted({j.candidate for j in share}), share, normalizer, reward_offset, max_episode_steps)
+            for share in shares
+        ]
+        results: list[JobResult] = []
+        for w, item in enumerate(items):
+            if item.jobs:
+                self._send(w, item)
+        for w, item in enumerate(items):
+            if item.jobs:
+                results.extend(self._receive(w, item))
+        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
+
+    def _send(self, w: int, item: _WorkItem) -> None:
+        try:
+            self._workers[w][1].send(item)
+        except (BrokenPipeError, EOFError, OSError):
+            pass  # a dead worker shows itself in _receive
+
+    def _receive(self, w: int, item: _WorkItem, retried: bool = False) -> list[JobResult]:
+        proc, conn = self._workers[w]
+        try:
+            status, payload = conn.recv()
+        except (EOFError, OSError, ConnectionResetError):
+            status, payload = "died", f"worker process {w} (pid {proc.pid}) died, exit code {proc.exitcode}"
+        if status == "ok":
+            return payload
+        if self.retry and not retried:
+            self._replace(w)
+            self._send(w, item)
+            return self._receive(w, item, retried=True)
+        seeds = sorted({j.seed for j in item.jobs})[:6]
+        raise EvaluationError(
+            f"{self.task}: {payload}; candidates {item.rows[:10]} with env seeds {seeds}... were not evaluated, "
+            "so this population is incomplete"
+        )
+
+    def _replace(self, w: int) -> None:
+        proc, conn = self._workers[w]
+        if proc.is_alive():
+            proc.terminate()
+        proc.join(timeout=5)
+        conn.close()
+        self._workers[w] = self._spawn()
+
+    def close(self) -> None:
+        for proc, conn in self._workers:
+            try:
+                conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for proc, conn in self._workers:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+            conn.close()
+        self._workers = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def population_obs_dim(head, results: Sequence[JobResult]) -> int:
+    if isinstance(head, LinearPolicyHead):
+        return head.obs_dim
+    return int(results[0].obs_sum.shape[0]) if results else 0
+
+
+class InProcessEvaluator:
+    """The same interface as :class:`ProcessPoolEvaluator`, on envs held in this process."""
+
+    def __init__(self, envs: Sequence[Any], head, task: str = "env"):
+        self.envs, self.head, self.task = list(envs), head, task
+
+    def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
+                 reward_offset: float = 0.0, max_episode_steps: int | None = None,
+                 on_step: Callable[[int], bool] | None = None) -> PopulationResult:
+        n_cand = len(population.candidates)
+        jobs = make_jobs(n_cand, episodes, seeds)
+        results = evaluate_jobs(self.envs, self.head, population.parameters(), jobs, normalizer, reward_offset,
+                                self.task, max_episode_steps, on_step)
+        obs_dim = int(np.prod(self.envs[0].observation_space.shape))
+        return assemble(results, n_cand, episodes, obs_dim)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -1,0 +1,333 @@
+"""Ask/tell drivers of the search methods: least-squares random search (8.6) and CEM (8.7).
+
+A searcher holds theta (and CEM's std, the observation statistics) and knows nothing of
+environments: :meth:`ask` names the next population and the env seed of every episode,
+an evaluator from :mod:`pg_ext.core.population` rolls it out, and :meth:`tell` turns the
+returns into the update. The SB3 and TorchRL classes are thin shells around these, so
+the math of an iteration lives here once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from .normalization import RunningObservationStats
+from .population import Candidate, Normalizer, Population, PopulationResult
+from .search import (
+    SharedNoise,
+    antithetic_least_squares_gradient,
+    ars_update_direction,
+    cem_elite_update,
+    cem_improvement_update,
+    central_difference_gradient,
+    extra_noise_schedule,
+    least_squares_gradient,
+    paired_env_seeds,
+)
+
+_SEED_LIMIT = 2**31 - 1
+
+
+def episode_seeds(seed: int, iteration: int, n_candidates: int, episodes: int) -> np.ndarray:
+    """Independent env seeds, shape (n_candidates, episodes), the same in every process."""
+    state = np.random.SeedSequence([seed, iteration, 1]).generate_state(n_candidates * episodes, dtype=np.uint32)
+    return (state.astype(np.int64) % _SEED_LIMIT).reshape(n_candidates, episodes)
+
+
+def common_episode_seeds(seed: int, iteration: int, n_directions: int, episodes: int) -> np.ndarray:
+    """Common random numbers: candidates 2k (theta + xi_k) and 2k + 1 (theta - xi_k) share seeds.
+
+    Built on :func:`pg_ext.core.search.paired_env_seeds`, one draw per episode.
+    """
+    seeds = np.empty((2 * n_directions, episodes), dtype=np.int64)
+    for e in range(episodes):
+        pair = paired_env_seeds(seed, iteration * episodes + e, n_directions, common=True) % _SEED_LIMIT
+        seeds[0::2, e], seeds[1::2, e] = pair[:, 0], pair[:, 1]
+    return seeds
+
+
+class _ObservationNormalization:
+    """ARS V2's state normalisation: statistics of every state visited so far, frozen per iteration."""
+
+    def __init__(self, obs_dim: int, enabled: bool):
+        self.enabled = enabled
+        self.stats = RunningObservationStats(obs_dim)
+
+    def normalizer(self) -> Normalizer | None:
+        return Normalizer.from_stats(self.stats) if self.enabled else None
+
+    def absorb(self, result: PopulationResult) -> None:
+        if self.enabled:
+            self.stats = self.stats.merge(result.obs_stats)
+
+
+@dataclass
+class LSRSConfig:
+    """Hyperparameters of least-squares random search; see :class:`LSRSSearcher`."""
+
+    n_directions: int = 8
+    noise_std: float = 0.03
+    step_size: float = 0.02
+    n_top: int | None = None
+    antithetic: bool = True
+    directions: str = "gaussian"
+    update: str = "ars"
+    scale_by_return_std: bool = True
+    normalize_observations: bool = True
+    common_random_numbers: bool = False
+    episodes_per_candidate: int = 1
+    reward_offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.directions not in ("gaussian", "coordinate"):
+            raise ValueError(f"directions must be 'gaussian' or 'coordinate'; got {self.directions!r}")
+        if self.update not in ("ars", "least_squares"):
+            raise ValueError(f"update must be 'ars' or 'least_squares'; got {self.update!r}")
+        if self.n_directions < 1:
+            raise ValueError(f"n_directions must be >= 1; got {self.n_directions}")
+        if self.n_top is not None and not 1 <= self.n_top <= self.n_directions:
+            raise ValueError(f"n_top must be in [1, n_directions={self.n_directions}]; got {self.n_top}")
+        if not self.noise_std > 0:
+            raise ValueError(f"noise_std must be positive; got {self.noise_std}")
+        if self.episodes_per_candidate < 1:
+            raise ValueError(f"episodes_per_candidate must be >= 1; got {self.episodes_per_candidate}")
+        if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
+            raise ValueError("the ARS update needs antithetic pairs; use update='least_squares' for one-sided (8.6)")
+
+
+class LSRSSearcher:
+    """Least-squares random search, (8.6), with the refinements of ARS and coordinate differences.
+
+    Each iteration perturbs theta along directions named by the shared noise source and
+    estimates the gradient from the returns:
+
+    - ``directions="gaussian"``, ``antithetic=True``: pairs theta +/- sigma delta_k;
+      ``update="ars"`` takes ARS's step theta += alpha sum (J+ - J-) delta / (b sigma_R)
+      (Mania et al. 2018), ``update="least_squares"`` solves (8.6) in its antithetic form
+      and steps theta += alpha g;
+    - ``antithetic=False``: one-sided (8.6), J(theta + xi^i) - J(theta) = <g, xi^i>,
+      with J(theta) estimated by rolling out theta too;
+    - ``directions="coordinate"``: the chapter's central differences along each
+      coordinate (2 p candidates per iteration; ``n_directions`` is ignored).
+
+    ``n_top`` keeps the b best directions, ``scale_by_return_std`` divides by the std of
+    the returns used; ``normalize_observations`` feeds the policy (x - mu) / sigma with
+    the statistics of all states seen before the iteration (ARS V2);
+    ``common_random_numbers`` rolls theta + xi and theta - xi out under the same env seed.
+    """
+
+    def __init__(self, theta: np.ndarray, obs_dim: int, config: LSRSConfig, seed: int = 0):
+        self.theta = np.asarray(theta, dtype=np.float64).copy()
+        self.config = config
+        self.seed = int(seed)
+        self.iteration = 0
+        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
+        self._asked: Population | None = None
+
+    @property
+    def n_params(self) -> int:
+        return self.theta.shape[0]
+
+    def _direction_indices(self) -> np.ndarray:
+        n = self.config.n_directions
+        return self.iteration * n + np.arange(n)
+
+    def ask(self) -> tuple[Population, np.ndarray]:
+        """The next population and its env seeds, shape (n_candidates, episodes)."""
+        cfg, episodes = self.config, self.config.episodes_per_candidate
+        if cfg.directions == "coordinate":
+            # theta +/- eps e_i: a "population" of explicit points; scale carries eps
+            p = self.n_params
+            candidates = [Candidate(None, 0.0)] * (2 * p)
+            population = _CoordinatePopulation(self.theta.copy(), cfg.noise_std, self.seed, candidates)
+            seeds = (common_episode_seeds(self.seed, self.iteration, p, episodes) if cfg.common_random_numbers
+                     else episode_seeds(self.seed, self.iteration, 2 * p, episodes))
+        elif cfg.antithetic:
+            idx = self._direction_indices()
+            candidates = [Candidate(int(i), s) for i in idx for s in (1.0, -1.0)]
+            population = Population(self.theta.copy(), cfg.noise_std, self.seed, candidates)
+            seeds = (common_episode_seeds(self.seed, self.iteration, len(idx), episodes) if cfg.common_random_numbers
+                     else episode_seeds(self.seed, self.iteration, 2 * len(idx), episodes))
+        else:
+            idx = self._direction_indices()
+            candidates = [Candidate(None, 0.0)] + [Candidate(int(i), 1.0) for i in idx]
+            population = Population(self.theta.copy(), cfg.noise_std, self.seed, candidates)
+            seeds = episode_seeds(self.seed, self.iteration, len(candidates), episodes)
+            if cfg.common_random_numbers:  # every candidate sees theta's episodes
+                seeds[:] = seeds[0]
+        self._asked = population
+        return population, seeds
+
+    def normalizer(self) -> Normalizer | None:
+        """The frozen observation statistics the policies of this iteration see."""
+        return self.obs_norm.normalizer()
+
+    def gradient(self, returns: np.ndarray) -> np.ndarray:
+        """The search direction from the returns of the population last asked for."""
+        cfg = self.config
+        if cfg.directions == "coordinate":
+            p = self.n_params
+            return central_difference_gradient(returns[0::2][:p], returns[1::2][:p], cfg.noise_std)
+        noise = SharedNoise(self.seed, self.n_params)
+        deltas = noise.directions(self._direction_indices())
+        if not cfg.antithetic:
+            return least_squares_gradient(cfg.noise_std * deltas, returns[1:], returns[0])
+        plus, minus = returns[0::2], returns[1::2]
+        if cfg.update == "ars":
+            return ars_update_direction(deltas, plus, minus, cfg.n_top, cfg.scale_by_return_std)
+        return antithetic_least_squares_gradient(cfg.noise_std * deltas, plus, minus, cfg.n_top,
+                                                 cfg.scale_by_return_std)
+
+    def tell(self, result: PopulationResult) -> dict[str, float]:
+        """Update theta from the population's returns; absorb its observation statistics."""
+        if self._asked is None:
+            raise RuntimeError("tell() called without a matching ask()")
+        if result.returns.shape != (len(self._asked.candidates),):
+            raise ValueError(
+                f"result has {result.returns.shape[0]} returns for a population of {len(self._asked.candidates)}"
+            )
+        step = self.config.step_size * self.gradient(result.returns)
+        self.theta = self.theta + step
+        self.obs_norm.absorb(result)
+        self.iteration += 1
+        self._asked = None
+        return {
+            "return_mean": float(result.returns.mean()),
+            "return_max": float(result.returns.max()),
+            "step_norm": float(np.linalg.norm(step)),
+            "theta_norm": float(np.linalg.norm(self.theta)),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "theta": self.theta.copy(), "iteration": self.iteration, "seed": self.seed,
+            "config": asdict(self.config), "obs_stats": self.obs_norm.stats.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        theta = np.asarray(state["theta"], dtype=np.float64)
+        if theta.shape != self.theta.shape:
+            raise ValueError(f"state theta has shape {theta.shape}; this searcher has {self.theta.shape}")
+        self.theta = theta.copy()
+        self.iteration = int(state["iteration"])
+        self.seed = int(state["seed"])
+        self.config = LSRSConfig(**state["config"])
+        self.obs_norm.enabled = self.config.normalize_observations
+        self.obs_norm.stats.load_state_dict(state["obs_stats"])
+
+
+class _CoordinatePopulation(Population):
+    """theta +/- eps e_i for i = 1..p, in the order (+e_1, -e_1, +e_2, -e_2, ...)."""
+
+    def parameters(self, which=None) -> np.ndarray:
+        p = self.base.shape[0]
+        eye = np.eye(p) * float(self.scale)
+        points = np.empty((2 * p, p))
+        points[0::2] = self.base + eye
+        points[1::2] = self.base - eye
+        return points if which is None else points[list(which)]
+
+
+@dataclass
+class CEMConfig:
+    """Hyperparameters of the cross-entropy method; see :class:`CEMSearcher`."""
+
+    population_size: int = 16
+    init_std: float = 0.5
+    elite: str | float = 0.25
+    extra_noise: float = 0.0
+    extra_noise_decay: float = 0.0
+    extra_noise_schedule: str = "linear"
+    normalize_observations: bool = True
+    episodes_per_candidate: int = 1
+    reward_offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.population_size < 1:
+            raise ValueError(f"population_size must be >= 1; got {self.population_size}")
+        if not self.init_std > 0:
+            raise ValueError(f"init_std must be positive; got {self.init_std}")
+        if isinstance(self.elite, str):
+            if self.elite != "improvement":
+                raise ValueError(f"elite must be 'improvement' (the rule of (8.7)) or a fraction in (0, 1]; got {self.elite!r}")
+        elif not 0 < float(self.elite) <= 1:
+            raise ValueError(f"elite fraction must be in (0, 1]; got {self.elite}")
+        if self.episodes_per_candidate < 1:
+            raise ValueError(f"episodes_per_candidate must be >= 1; got {self.episodes_per_candidate}")
+
+
+class CEMSearcher:
+    """The cross-entropy method, (8.7), in its two forms.
+
+    Samples theta^i = mean + std * delta_i (delta_i from the shared noise source). With
+    ``elite="improvement"`` the new mean is the mean of the samples whose J beats
+    J(theta^k), the chapter's rule (so theta^k itself is rolled out too, as candidate 0),
+    and std stays at ``init_std``. With a fraction, the new mean and diagonal std are
+    those of the elite fraction, plus the noisy-CEM extra variance Z_t
+    (``extra_noise``, decaying per ``extra_noise_schedule``).
+    """
+
+    def __init__(self, mean: np.ndarray, obs_dim: int, config: CEMConfig, seed: int = 0):
+        self.mean = np.asarray(mean, dtype=np.float64).copy()
+        self.std = np.full_like(self.mean, config.init_std)
+        self.config = config
+        self.seed = int(seed)
+        self.iteration = 0
+        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
+        self._asked: Population | None = None
+
+    @property
+    def uses_improvement_rule(self) -> bool:
+        return isinstance(self.config.elite, str)
+
+    def ask(self) -> tuple[Population, np.ndarray]:
+        n = self.config.population_size
+        idx = self.iteration * n + np.arange(n)
+        samples = [Candidate(int(i), 1.0) for i in idx]
+        candidates = ([Candidate(None, 0.0)] if self.uses_improvement_rule else []) + samples
+        population = Population(self.mean.copy(), self.std.copy(), self.seed, candidates)
+        self._asked = population
+        return population, episode_seeds(self.seed, self.iteration, len(candidates), self.config.episodes_per_candidate)
+
+    def normalizer(self) -> Normalizer | None:
+        return self.obs_norm.normalizer()
+
+    def tell(self, result: PopulationResult) -> dict[str, float]:
+        if self._asked is None:
+            raise RuntimeError("tell() called without a matching ask()")
+        population, self._asked = self._asked, None
+        if result.returns.shape != (len(population.candidates),):
+            raise ValueError(f"result has {result.returns.shape[0]} returns for a population of {len(population.candidates)}")
+        if self.uses_improvement_rule:
+            samples = population.parameters(range(1, len(population.candidates)))
+            self.mean, self.std = cem_improvement_update(samples, result.returns[1:], self.mean, result.returns[0], self.std)
+        else:
+            cfg = self.config
+            z = extra_noise_schedule(self.iteration, cfg.extra_noise, cfg.extra_noise_decay, cfg.extra_noise_schedule)
+            self.mean, self.std = cem_elite_update(population.parameters(), result.returns, float(cfg.elite), z)
+        self.obs_norm.absorb(result)
+        self.iteration += 1
+        return {
+            "return_mean": float(result.returns.mean()),
+            "return_max": float(result.returns.max()),
+            "std_mean": float(self.std.mean()),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "mean": self.mean.copy(), "std": self.std.copy(), "iteration": self.iteration, "seed": self.seed,
+            "config": asdict(self.config), "obs_stats": self.obs_norm.stats.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        mean = np.asarray(state["mean"], dtype=np.float64)
+        if mean.shape != self.mean.shape:
+            raise ValueError(f"state mean has shape {mean.shape}; this searcher has {self.mean.shape}")
+        self.mean, self.std = mean.copy(), np.asarray(state["std"], dtype=np.float64).copy()
+        self.iteration, self.seed = int(state["iteration"]), int(state["seed"])
+        self.config = CEMConfig(**state["config"])
+        self.obs_norm.enabled = self.config.normalize_observations
+        self.obs_norm.stats.load_state_dict(state["obs_stats"])

@@ -1,0 +1,58 @@
+"""Small envs for fault tests (module-level so worker processes can unpickle them)."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+
+
+class CountdownEnv(gym.Env):
+    """Observation = steps left; reward 1 per step; episode of ``length`` steps."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, length: int = 5, nan_at: int | None = None, raise_at: int | None = None):
+        self.length, self.nan_at, self.raise_at = length, nan_at, raise_at
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([self.length, self.np_random.standard_normal()], dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        if self.raise_at is not None and self.t == self.raise_at:
+            raise RuntimeError("simulator exploded")
+        reward = float("nan") if self.t == self.nan_at else 1.0 + float(np.asarray(action).ravel()[0])
+        obs = np.array([self.length - self.t, self.np_random.standard_normal()], dtype=np.float32)
+        return obs, reward, False, self.t >= self.length, {}
+
+
+class DieOnceFactory:
+    """Builds envs whose process exits on the first step, unless ``marker`` exists (then creates it)."""
+
+    def __init__(self, marker: str):
+        self.marker = marker
+
+    def __call__(self):
+        return _DieOnceEnv(self.marker)
+
+
+class DieAlwaysFactory:
+    def __call__(self):
+        return _DieOnceEnv(None)
+
+
+class _DieOnceEnv(CountdownEnv):
+    def __init__(self, marker):
+        super().__init__()
+        self.marker = marker
+
+    def step(self, action):
+        if self.marker is None or not os.path.exists(self.marker):
+            if self.marker is not None:
+                open(self.marker, "w").close()
+            os._exit(3)
+        return super().step(action)
