@@ -64,6 +64,40 @@ def test_torch_head_matches_the_module_run_parameter_by_parameter():
             np.testing.assert_allclose(got[i], module(torch.as_tensor(obs[i])).numpy(), rtol=1e-12)
 
 
+class _TwoHeads(torch.nn.Module):
+    """Not a Sequential: exercises the vmap path."""
+
+    def __init__(self):
+        super().__init__()
+        self.body = torch.nn.Linear(3, 4)
+        self.out = torch.nn.Linear(4, 2, bias=False)
+
+    def forward(self, x):
+        return self.out(torch.relu(self.body(x)))
+
+
+@pytest.mark.parametrize("make_module", [
+    lambda: torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ReLU(), torch.nn.Linear(4, 2, bias=False)).double(),
+    lambda: _TwoHeads().double(),
+])
+def test_torch_head_pool_paths_agree_with_the_module(make_module):
+    torch.manual_seed(1)
+    module = make_module()
+    head = TorchPolicyHead(module)
+    assert head.sequential == isinstance(module, torch.nn.Sequential)
+    rng = np.random.default_rng(2)
+    params = head.flat_parameters() + 0.1 * rng.standard_normal((3, head.n_params))
+    obs = rng.standard_normal((3, 3))
+    pool = head.pool(3)
+    for i in range(3):
+        pool.load(i, params[i])
+    subset = pool.actions([0, 2], obs[[0, 2]])
+    for k, i in enumerate([0, 2]):
+        torch.nn.utils.vector_to_parameters(torch.as_tensor(params[i]), module.parameters())
+        with torch.no_grad():
+            np.testing.assert_allclose(subset[k], module(torch.as_tensor(obs[i])).numpy(), rtol=1e-12)
+
+
 def test_make_linear_head_rejects_spaces_it_cannot_serve():
     import gymnasium as gym
 

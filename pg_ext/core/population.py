@@ -35,6 +35,16 @@ from .search import SharedNoise
 # ------------------------------------------------------------------------------------
 
 
+def _finish_actions(out: np.ndarray, discrete: bool, low: np.ndarray | None, high: np.ndarray | None) -> np.ndarray:
+    """Raw policy outputs to env actions: argmax for discrete, clipped to the bounds for Box."""
+    if discrete:
+        return out.argmax(axis=1)
+    if low is not None:  # two ufuncs: cheaper than np.clip's Python wrapper
+        np.minimum(out, high, out=out)
+        np.maximum(out, low, out=out)
+    return out
+
+
 @dataclass(frozen=True)
 class LinearPolicyHead:
     """A batch of linear policies u = W x (+ b), W of shape (act_dim, obs_dim).
@@ -55,27 +65,76 @@ class LinearPolicyHead:
     def n_params(self) -> int:
         return self.act_dim * self.obs_dim + (self.act_dim if self.bias else 0)
 
+    def pool(self, n: int) -> "_LinearPool":
+        """Weights for a pool of n envs, loaded per env when it starts a job."""
+        return _LinearPool(self, n)
+
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Actions of policies ``params[i]`` at observations ``obs[i]``: one matmul for the batch."""
-        n = obs.shape[0]
-        weights = params[:, : self.act_dim * self.obs_dim].reshape(n, self.act_dim, self.obs_dim)
-        out = np.matmul(weights, obs[:, :, None])[:, :, 0]
-        if self.bias:
-            out += params[:, self.act_dim * self.obs_dim :]
-        if self.discrete:
-            return out.argmax(axis=1)
-        if self.low is not None:  # two ufuncs: cheaper than np.clip's Python wrapper
-            np.minimum(out, self.high, out=out)
-            np.maximum(out, self.low, out=out)
-        return out
+        """Actions of policies ``params[i]`` at observations ``obs[i]``."""
+        pool = self.pool(params.shape[0])
+        for i, row in enumerate(params):
+            pool.load(i, row)
+        return pool.actions(slice(None), obs)
+
+
+class _LinearPool:
+    """The pool's weights as one (n, act_dim, obs_dim) array: one matmul per step."""
+
+    def __init__(self, head: LinearPolicyHead, n: int):
+        self.head = head
+        self.weights = np.zeros((n, head.act_dim, head.obs_dim))
+        self.bias = np.zeros((n, head.act_dim)) if head.bias else None
+
+    def load(self, i: int, params: np.ndarray) -> None:
+        h = self.head
+        self.weights[i] = params[: h.act_dim * h.obs_dim].reshape(h.act_dim, h.obs_dim)
+        if self.bias is not None:
+            self.bias[i] = params[h.act_dim * h.obs_dim :]
+
+    def actions(self, rows, obs: np.ndarray) -> np.ndarray:
+        out = np.matmul(self.weights[rows], obs[:, :, None])[:, :, 0]
+        if self.bias is not None:
+            out += self.bias[rows]
+        h = self.head
+        return _finish_actions(out, h.discrete, h.low, h.high)
+
+
+def _numpy_activation(layer):
+    """The numpy twin of an elementwise torch activation, or None when there is none here."""
+    name = type(layer).__name__
+    if name == "Tanh":
+        return np.tanh
+    if name == "ReLU":
+        return lambda x: np.maximum(x, 0.0)
+    if name == "LeakyReLU":
+        slope = layer.negative_slope
+        return lambda x: np.where(x > 0, x, slope * x)
+    if name == "ELU":
+        alpha = layer.alpha
+        return lambda x: np.where(x > 0, x, alpha * np.expm1(np.minimum(x, 0.0)))
+    if name == "Sigmoid":
+        return lambda x: 0.5 * (1.0 + np.tanh(0.5 * x))
+    if name == "SiLU":
+        return lambda x: x * 0.5 * (1.0 + np.tanh(0.5 * x))
+    if name == "Identity":
+        return lambda x: x
+    return None
 
 
 class TorchPolicyHead:
     """A batch of copies of one torch module, each with its own flat parameter vector.
 
-    ``module(obs) -> action`` must be deterministic (e.g. the mean of a Gaussian policy).
-    Actions for the whole pool come from one ``torch.func.vmap`` of ``functional_call``
-    under ``no_grad``; discrete modules output logits and the action is their argmax.
+    ``module(obs) -> action`` must be deterministic (e.g. the mean of a Gaussian policy);
+    discrete modules output logits and the action is their argmax. The flat vector is the
+    module's parameters in ``named_parameters`` order (``parameters_to_vector``).
+
+    Actions for the whole pool come from one batched forward per step, the weights stacked
+    once per job. For an ``nn.Sequential`` of ``Linear`` layers and the common elementwise
+    activations (Tanh, ReLU, LeakyReLU, ELU, Sigmoid, SiLU, Identity) the forward is a
+    chain of batched numpy matmuls in the module's dtype: on a CPU, at these sizes, numpy's batched
+    matmul costs a fifth of ``torch.baddbmm`` (about 8 against 46 us for 8 x 64 x 64), and
+    no torch call is made per step. Any other module runs through ``torch.func.vmap`` of
+    ``functional_call`` under ``no_grad``.
     """
 
     def __init__(self, module, discrete: bool = False, low: np.ndarray | None = None, high: np.ndarray | None = None):
@@ -85,14 +144,12 @@ class TorchPolicyHead:
         self.discrete = discrete
         self.low, self.high = low, high
         self._names = [name for name, _ in module.named_parameters()]
-        self._shapes = [p.shape for _, p in module.named_parameters()]
+        self._shapes = [tuple(p.shape) for _, p in module.named_parameters()]
         self._sizes = [p.numel() for _, p in module.named_parameters()]
         self._dtype = next(module.parameters()).dtype
-
-        def call(params, obs):
-            return torch.func.functional_call(module, params, (obs,))
-
-        self._batched = torch.func.vmap(call)
+        self.sequential = isinstance(module, torch.nn.Sequential) and all(
+            isinstance(layer, torch.nn.Linear) or _numpy_activation(layer) is not None for layer in module
+        )
 
     @property
     def n_params(self) -> int:
@@ -102,19 +159,75 @@ class TorchPolicyHead:
         """The module's current parameters as one float64 vector (the order ``actions`` uses)."""
         return np.concatenate([p.detach().cpu().double().numpy().ravel() for p in self.module.parameters()])
 
+    def pool(self, n: int) -> "_TorchPool":
+        return _TorchPool(self, n)
+
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        pool = self.pool(params.shape[0])
+        for i, row in enumerate(params):
+            pool.load(i, row)
+        return pool.actions(slice(None), obs)
+
+
+class _TorchPool:
+    """Stacked parameters (n, *shape) of a pool of copies of one module."""
+
+    def __init__(self, head: TorchPolicyHead, n: int):
         import torch
 
-        with torch.no_grad():
-            flat = torch.as_tensor(params, dtype=self._dtype)
-            pieces = torch.split(flat, self._sizes, dim=1)
-            batched = {name: piece.reshape(-1, *shape) for name, piece, shape in zip(self._names, pieces, self._shapes)}
-            out = self._batched(batched, torch.as_tensor(obs, dtype=self._dtype)).double().numpy()
-        if self.discrete:
-            return out.argmax(axis=1)
-        if self.low is not None:
-            np.clip(out, self.low, self.high, out=out)
-        return out
+        self.head = head
+        self._offsets = np.cumsum([0, *head._sizes])
+        if head.sequential:
+            # numpy in the module's own dtype (float32 for a default module: also the faster)
+            self._np_dtype = torch.empty((), dtype=head._dtype).numpy().dtype
+            self.stacked = [np.zeros((n, *shape), dtype=self._np_dtype) for shape in head._shapes]
+            self._layers = [layer if isinstance(layer, torch.nn.Linear) else _numpy_activation(layer)
+                            for layer in head.module]
+        else:
+            self.stacked = [torch.zeros((n, *shape), dtype=head._dtype) for shape in head._shapes]
+            module = head.module
+
+            def call(params, obs):
+                return torch.func.functional_call(module, params, (obs,))
+
+            self._vmapped = torch.func.vmap(call)
+
+    def load(self, i: int, params: np.ndarray) -> None:
+        import torch
+
+        flat = params if self.head.sequential else torch.as_tensor(params, dtype=self.head._dtype)
+        for k, shape in enumerate(self.head._shapes):
+            self.stacked[k][i] = flat[self._offsets[k] : self._offsets[k + 1]].reshape(shape)
+
+    def actions(self, rows, obs: np.ndarray) -> np.ndarray:
+        head = self.head
+        params = self.stacked if isinstance(rows, slice) else [p[rows] for p in self.stacked]
+        if head.sequential:
+            out = self._numpy_forward(params, obs)
+        else:
+            import torch
+
+            with torch.no_grad():
+                out = self._vmapped(dict(zip(head._names, params)), torch.as_tensor(obs, dtype=head._dtype))
+                out = out.double().numpy()
+        return _finish_actions(out, head.discrete, head.low, head.high)
+
+    def _numpy_forward(self, params, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        x = obs.astype(self._np_dtype)[:, :, None]
+        k = 0
+        for layer in self._layers:
+            if isinstance(layer, torch.nn.Linear):
+                x = np.matmul(params[k], x)
+                if layer.bias is not None:
+                    x += params[k + 1][:, :, None]
+                    k += 2
+                else:
+                    k += 1
+            else:
+                x = layer(x)
+        return x[:, :, 0].astype(np.float64)
 
 
 def make_linear_head(observation_space, action_space, bias: bool = False) -> LinearPolicyHead:
@@ -323,7 +436,7 @@ def evaluate_jobs(
     obs_buf = np.zeros((n, obs_dim))
     obs_sum = np.zeros((n, obs_dim))
     obs_sumsq = np.zeros((n, obs_dim))
-    pool_params = np.zeros((n, parameters.shape[1]))
+    policies = head.pool(n)
     live: list[int] = []
     finished: list[JobResult] = []
     horizon = max_episode_steps if max_episode_steps is not None else math.inf
@@ -339,7 +452,7 @@ def evaluate_jobs(
         except Exception as err:  # noqa: BLE001 - re-raised with the job named
             raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
         job_of[i] = job
-        pool_params[i] = parameters[job.candidate]
+        policies.load(i, parameters[job.candidate])
         obs_buf[i] = obs
         ret_raw[i], steps[i] = 0.0, 0
         obs_sum[i] = 0.0
@@ -361,7 +474,7 @@ def evaluate_jobs(
         obs_sumsq[rows] += obs * obs
         if normalizer is not None:
             obs = (obs - normalizer.mean) / normalizer.std
-        actions = head.actions(pool_params[rows], obs)
+        actions = policies.actions(rows, obs)
         still_live = []
         for k, i in enumerate(live):
             try:
@@ -431,7 +544,9 @@ class _TaskOrGymEnv:
 
 
 @dataclass
-class _WorkItem:
+class WorkItem:
+    """The share of a population that one worker evaluates."""
+
     population: Population
     rows: list[int]  # candidates whose parameters this worker needs
     jobs: list[Job]
@@ -440,28 +555,54 @@ class _WorkItem:
     max_episode_steps: int | None
 
 
-def _worker_main(conn, env_factory, n_envs: int, head, task: str) -> None:
-    """A worker: builds its envs once, then evaluates work items until told to stop."""
+def split_jobs(population: Population, jobs: Sequence[Job], n_workers: int, normalizer: Normalizer | None,
+               reward_offset: float, max_episode_steps: int | None) -> list[WorkItem]:
+    """Deal jobs to workers round-robin by candidate; each item names only its candidates."""
+    shares: list[list[Job]] = [[] for _ in range(n_workers)]
+    for job in jobs:
+        shares[job.candidate % n_workers].append(job)
+    return [
+        WorkItem(population, sorted({j.candidate for j in share}), share, normalizer, reward_offset, max_episode_steps)
+        for share in shares
+    ]
+
+
+def run_work_item(envs: Sequence[Any], head, item: WorkItem, task: str) -> list[JobResult]:
+    """Worker side: rebuild this item's candidates from the noise seed and run its jobs."""
+    params = np.zeros((len(item.population.candidates), item.population.base.shape[0]))
+    params[item.rows] = item.population.parameters(item.rows)
+    return evaluate_jobs(envs, head, params, item.jobs, item.normalizer, item.reward_offset, task,
+                         item.max_episode_steps)
+
+
+def pin_one_thread() -> None:
+    """One BLAS / torch thread per worker: workers are the parallelism."""
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
+    import torch
 
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    torch.set_num_threads(1)
+
+
+def describe_failure(task: str, item: WorkItem, reason: str) -> EvaluationError:
+    seeds = sorted({j.seed for j in item.jobs})[:6]
+    return EvaluationError(
+        f"{task}: {reason}; candidates {item.rows[:10]} with env seeds {seeds}... were not evaluated, "
+        "so this population is incomplete"
+    )
+
+
+def _worker_main(conn, env_factory, n_envs: int, head, task: str) -> None:
+    """A worker process: builds its envs once, then evaluates work items until told to stop."""
+    pin_one_thread()
     envs = [env_factory() for _ in range(n_envs)]
     while True:
         item = conn.recv()
         if item is None:
             break
         try:
-            params = np.zeros((len(item.population.candidates), item.population.base.shape[0]))
-            params[item.rows] = item.population.parameters(item.rows)
-            results = evaluate_jobs(envs, head, params, item.jobs, item.normalizer, item.reward_offset, task,
-                                    item.max_episode_steps)
-            conn.send(("ok", results))
+            conn.send(("ok", run_work_item(envs, head, item, task)))
         except Exception as err:  # noqa: BLE001 - sent back to the parent, which raises
             conn.send(("error", f"{type(err).__name__}: {err}"))
     for env in envs:
@@ -513,14 +654,8 @@ class ProcessPoolEvaluator:
     def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
                  reward_offset: float = 0.0, max_episode_steps: int | None = None) -> PopulationResult:
         n_cand = len(population.candidates)
-        jobs = make_jobs(n_cand, episodes, seeds)
-        shares: list[list[Job]] = [[] for _ in range(self.n_workers)]
-        for job in jobs:
-            shares[job.candidate % self.n_workers].append(job)
-        items = [
-            _WorkItem(population, sorted({j.candidate for j in share}), share, normalizer, reward_offset, max_episode_steps)
-            for share in shares
-        ]
+        items = split_jobs(population, make_jobs(n_cand, episodes, seeds), self.n_workers, normalizer, reward_offset,
+                           max_episode_steps)
         results: list[JobResult] = []
         for w, item in enumerate(items):
             if item.jobs:
@@ -530,13 +665,13 @@ class ProcessPoolEvaluator:
                 results.extend(self._receive(w, item))
         return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
 
-    def _send(self, w: int, item: _WorkItem) -> None:
+    def _send(self, w: int, item: WorkItem) -> None:
         try:
             self._workers[w][1].send(item)
         except (BrokenPipeError, EOFError, OSError):
             pass  # a dead worker shows itself in _receive
 
-    def _receive(self, w: int, item: _WorkItem, retried: bool = False) -> list[JobResult]:
+    def _receive(self, w: int, item: WorkItem, retried: bool = False) -> list[JobResult]:
         proc, conn = self._workers[w]
         try:
             status, payload = conn.recv()
@@ -548,11 +683,7 @@ class ProcessPoolEvaluator:
             self._replace(w)
             self._send(w, item)
             return self._receive(w, item, retried=True)
-        seeds = sorted({j.seed for j in item.jobs})[:6]
-        raise EvaluationError(
-            f"{self.task}: {payload}; candidates {item.rows[:10]} with env seeds {seeds}... were not evaluated, "
-            "so this population is incomplete"
-        )
+        raise describe_failure(self.task, item, payload)
 
     def _replace(self, w: int) -> None:
         proc, conn = self._workers[w]

@@ -1,0 +1,133 @@
+"""Population evaluation over Ray actors (``pip install pg-ext[ray]``).
+
+Each actor holds its own envs, built once from a task id or a picklable factory, and
+rebuilds its candidates from the shared noise seed, exactly as the worker processes of
+:class:`~pg_ext.core.population.ProcessPoolEvaluator` do; the same jobs are dealt the
+same way and assembled in job order, so the results are the same as in one process.
+The noise needs no object-store table: directions are counter-based (see
+:class:`~pg_ext.core.search.SharedNoise`), so only integers travel.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .population import (
+    EvaluationError,
+    JobResult,
+    Normalizer,
+    Population,
+    PopulationResult,
+    WorkItem,
+    _env_factory,
+    assemble,
+    describe_failure,
+    make_jobs,
+    pin_one_thread,
+    population_obs_dim,
+    run_work_item,
+    split_jobs,
+)
+
+
+def _require_ray():
+    try:
+        import ray
+    except ImportError as err:  # pragma: no cover - depends on the extra
+        raise ImportError("backend='ray' needs Ray: pip install 'pg-ext[ray]'") from err
+    return ray
+
+
+class _EnvActor:
+    """Holds envs; evaluates work items (wrapped by ``ray.remote`` at first use)."""
+
+    def __init__(self, env_factory, n_envs: int, head, task: str):
+        pin_one_thread()
+        self.envs = [env_factory() for _ in range(n_envs)]
+        self.head, self.task = head, task
+
+    def evaluate(self, item: WorkItem) -> list[JobResult]:
+        return run_work_item(self.envs, self.head, item, self.task)
+
+
+class RayEvaluator:
+    """Evaluate populations over ``n_workers`` Ray actors; the interface of ``ProcessPoolEvaluator``.
+
+    :param env_spec: a pg_ext task id, a gymnasium id, or a picklable env factory
+    :param head: the batched policy
+    :param n_workers: number of actors (one CPU each)
+    :param envs_per_worker: envs each actor steps in one pool
+    :param task: a name for error messages
+    :param retry: rerun a failed actor's jobs once on a fresh actor before raising
+    :param ray_init_kwargs: passed to ``ray.init`` when Ray is not running yet (e.g.
+        ``{"num_cpus": 2}`` for a local cluster, ``{"address": "auto"}`` to join one); a Ray
+        started here is shut down by :meth:`close`
+    """
+
+    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
+                 retry: bool = False, ray_init_kwargs: dict[str, Any] | None = None):
+        ray = _require_ray()
+        if n_workers < 1:
+            raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        self._owns_ray = not ray.is_initialized()
+        if self._owns_ray:
+            ray.init(**{"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})})
+        self._factory = _env_factory(env_spec)
+        self.head, self.n_workers, self.envs_per_worker = head, n_workers, envs_per_worker
+        self.task = task or (env_spec if isinstance(env_spec, str) else "env")
+        self.retry = retry
+        self._remote_cls = ray.remote(num_cpus=1)(_EnvActor)
+        self._actors = [self._spawn() for _ in range(n_workers)]
+
+    def _spawn(self):
+        return self._remote_cls.remote(self._factory, self.envs_per_worker, self.head, self.task)
+
+    def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
+                 reward_offset: float = 0.0, max_episode_steps: int | None = None) -> PopulationResult:
+        ray = _require_ray()
+        n_cand = len(population.candidates)
+        items = split_jobs(population, make_jobs(n_cand, episodes, seeds), self.n_workers, normalizer, reward_offset,
+                           max_episode_steps)
+        futures = {}
+        for w, item in enumerate(items):
+            if item.jobs:
+                futures[w] = self._actors[w].evaluate.remote(item)
+        results: list[JobResult] = []
+        for w, future in futures.items():
+            results.extend(self._collect(ray, w, items[w], future))
+        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
+
+    def _collect(self, ray, w: int, item: WorkItem, future) -> list[JobResult]:
+        try:
+            return ray.get(future)
+        except ray.exceptions.RayActorError as err:
+            reason = f"Ray actor {w} died ({type(err).__name__})"
+        except ray.exceptions.RayTaskError as err:
+            reason = f"{type(err.cause).__name__ if err.cause else 'error'}: {err.cause or err}"
+        if self.retry:
+            ray.kill(self._actors[w], no_restart=True)
+            self._actors[w] = self._spawn()
+            try:
+                return ray.get(self._actors[w].evaluate.remote(item))
+            except (ray.exceptions.RayActorError, ray.exceptions.RayTaskError) as err:
+                reason = f"{reason}; the retry failed too ({type(err).__name__})"
+        raise describe_failure(self.task, item, reason)
+
+    def close(self) -> None:
+        ray = _require_ray()
+        for actor in self._actors:
+            ray.kill(actor, no_restart=True)
+        self._actors = []
+        if self._owns_ray and ray.is_initialized():
+            ray.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+__all__ = ["RayEvaluator", "EvaluationError"]
