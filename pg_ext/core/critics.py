@@ -1,0 +1,447 @@
+"""Critics for actor-critic policy gradients (8.5): q(x, u) and v(x), their TD fits, advantage.
+
+- parameterisations (8.5, "Parameterizing the Q-function"): ``"linear"`` phi^T [1; z],
+  ``"quadratic"`` [1 z] Phi [1 z]^T with Phi symmetric (exact for LQR), ``"mlp"``; z = [x; u]
+  for q and z = x for v. Built by :func:`make_q_critic` / :func:`make_v_critic`.
+- TD losses: :func:`q_td_loss` (8.14), next action u_{k+1} taken from the batch, and
+  :func:`v_td_loss` (8.16); both bootstrap through a time-limit truncation and not
+  through a termination.
+- closed-form fits for the critics that are linear in their parameters (linear,
+  quadratic): :func:`lstd_q`, :func:`lstd_v` (LSTD, the fixed point of semi-gradient TD, or
+  the literal least-squares argmin of (8.14)/(8.16)), and :func:`least_squares_fit` for
+  plain regression on given targets (e.g. Monte-Carlo returns).
+- :func:`advantage` a = q - v (8.17, 8.18) and :func:`consistency_penalty`, the chapter's
+  "can you think of a way?" for E_{u ~ pi}[a(x, u)] = 0, via (8.15).
+
+Shapes: any leading batch shape; observations ``(..., obs_dim)``, actions
+``(..., act_dim)``, rewards and flags ``(...)``. Critics return ``(...)``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from pg_ext.core.returns import td_targets
+
+__all__ = [
+    "CRITIC_KINDS",
+    "TD_TARGETS",
+    "LSTD_METHODS",
+    "Critic",
+    "QCritic",
+    "VCritic",
+    "make_q_critic",
+    "make_v_critic",
+    "linear_features",
+    "quadratic_features",
+    "batch_next_actions",
+    "q_td_loss",
+    "v_td_loss",
+    "lstd_q",
+    "lstd_v",
+    "least_squares_fit",
+    "advantage",
+    "consistency_penalty",
+]
+
+CRITIC_KINDS = ("linear", "quadratic", "mlp")
+TD_TARGETS = ("semi_gradient", "residual")
+LSTD_METHODS = ("lstd", "residual")
+
+
+# --------------------------------------------------------------------------- features
+
+
+def linear_features(z: torch.Tensor) -> torch.Tensor:
+    """[1; z] for the linear critic phi^T [1; z] (the chapter's phi^T [x; u] plus a bias)."""
+    return torch.cat([torch.ones_like(z[..., :1]), z], dim=-1)
+
+
+def _triu(dim: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    i, j = torch.triu_indices(dim, dim, device=device)
+    return i, j
+
+
+def quadratic_features(z: torch.Tensor) -> torch.Tensor:
+    """Features of [1 z] Phi [1 z]^T with Phi symmetric: zt_i zt_j for i <= j (zt = [1; z]), the
+    off-diagonal ones doubled, so that features(z) @ phi = zt^T Phi zt with phi = triu(Phi)."""
+    zt = linear_features(z)
+    i, j = _triu(zt.shape[-1], z.device)
+    scale = torch.where(i == j, 1.0, 2.0).to(z.dtype)
+    return zt[..., i] * zt[..., j] * scale
+
+
+def _activation(activation) -> type[nn.Module]:
+    if isinstance(activation, str):
+        table = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU, "silu": nn.SiLU}
+        if activation not in table:
+            raise ValueError(f"unknown activation {activation!r}; known: {sorted(table)}")
+        return table[activation]
+    return activation
+
+
+# --------------------------------------------------------------------------- modules
+
+
+class Critic(nn.Module):
+    """A scalar function of an input vector z, of one of :data:`CRITIC_KINDS`.
+
+    ``"linear"`` and ``"quadratic"`` are linear in their parameter vector ``phi``
+    (initialised to zero), so :func:`lstd_q` / :func:`lstd_v` can fit them in closed form;
+    ``"mlp"`` is a ``hidden_sizes`` MLP with ``activation`` and a scalar output.
+    """
+
+    def __init__(self, kind: str, in_dim: int, *, hidden_sizes: Sequence[int] = (64, 64), activation="tanh",
+                 dtype: torch.dtype | None = None):
+        super().__init__()
+        if kind not in CRITIC_KINDS:
+            raise ValueError(f"unknown critic kind {kind!r}; known: {CRITIC_KINDS}")
+        dtype = dtype or torch.get_default_dtype()
+        self.kind, self.in_dim = kind, int(in_dim)
+        if kind == "linear":
+            self.phi = nn.Parameter(torch.zeros(in_dim + 1, dtype=dtype))
+        elif kind == "quadratic":
+            self.phi = nn.Parameter(torch.zeros((in_dim + 1) * (in_dim + 2) // 2, dtype=dtype))
+        else:
+            act = _activation(activation)
+            layers: list[nn.Module] = []
+            last = in_dim
+            for h in hidden_sizes:
+                layers += [nn.Linear(last, h, dtype=dtype), act()]
+                last = h
+            layers.append(nn.Linear(last, 1, dtype=dtype))
+            self.net = nn.Sequential(*layers)
+
+    @property
+    def linear_in_params(self) -> bool:
+        return self.kind in ("linear", "quadratic")
+
+    def features_of(self, z: torch.Tensor) -> torch.Tensor:
+        """The feature vector f(z) with critic(z) = f(z) @ phi (linear and quadratic kinds)."""
+        if self.kind == "linear":
+            return linear_features(z)
+        if self.kind == "quadratic":
+            return quadratic_features(z)
+        raise ValueError("an 'mlp' critic is not linear in its parameters: it has no feature map")
+
+    def value_of(self, z: torch.Tensor) -> torch.Tensor:
+        if z.shape[-1] != self.in_dim:
+            raise ValueError(f"critic input has last dimension {z.shape[-1]}; expected {self.in_dim}")
+        if self.linear_in_params:
+            return self.features_of(z) @ self.phi
+        return self.net(z).squeeze(-1)
+
+    def phi_matrix(self) -> torch.Tensor:
+        """The quadratic critic's symmetric Phi ((in_dim+1) x (in_dim+1), order [1, z])."""
+        if self.kind != "quadratic":
+            raise ValueError(f"phi_matrix is defined for the 'quadratic' critic; this one is {self.kind!r}")
+        D = self.in_dim + 1
+        i, j = _triu(D, self.phi.device)
+        M = torch.zeros(D, D, dtype=self.phi.dtype, device=self.phi.device)
+        M = M.index_put((i, j), self.phi).index_put((j, i), self.phi)
+        return M
+
+    @torch.no_grad()
+    def set_phi(self, phi) -> None:
+        """Set the parameters of a linear/quadratic critic: a vector, or for the quadratic
+        critic a (symmetrised) Phi matrix."""
+        if not self.linear_in_params:
+            raise ValueError("set_phi needs a 'linear' or 'quadratic' critic")
+        phi = torch.as_tensor(np.asarray(phi) if not isinstance(phi, torch.Tensor) else phi, dtype=self.phi.dtype)
+        if self.kind == "quadratic" and phi.ndim == 2:
+            D = self.in_dim + 1
+            if phi.shape != (D, D):
+                raise ValueError(f"Phi must have shape ({D}, {D}); got {tuple(phi.shape)}")
+            i, j = _triu(D)
+            phi = (0.5 * (phi + phi.T))[i, j]
+        if phi.shape != self.phi.shape:
+            raise ValueError(f"phi must have shape {tuple(self.phi.shape)}; got {tuple(phi.shape)}")
+        self.phi.copy_(phi)
+
+
+class QCritic(Critic):
+    """q_phi(x, u), on z = [x; u] (8.5). ``forward(obs, actions) -> (...)``."""
+
+    def __init__(self, kind: str, obs_dim: int, act_dim: int, **kw):
+        super().__init__(kind, obs_dim + act_dim, **kw)
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+
+    def _z(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        if obs.shape[-1] != self.obs_dim or actions.shape[-1] != self.act_dim:
+            raise ValueError(f"q critic expects obs (..., {self.obs_dim}) and actions (..., {self.act_dim}); "
+                             f"got {tuple(obs.shape)} and {tuple(actions.shape)}")
+        if obs.shape[:-1] != actions.shape[:-1]:
+            raise ValueError(f"obs {tuple(obs.shape)} and actions {tuple(actions.shape)} have different batch shapes")
+        return torch.cat([obs, actions], dim=-1)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.value_of(self._z(obs, actions))
+
+    def features(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.features_of(self._z(obs, actions))
+
+
+class VCritic(Critic):
+    """v_psi(x) (8.15, 8.16). ``forward(obs) -> (...)``."""
+
+    def __init__(self, kind: str, obs_dim: int, **kw):
+        super().__init__(kind, obs_dim, **kw)
+        self.obs_dim = int(obs_dim)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.value_of(obs)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.features_of(obs)
+
+
+def make_q_critic(kind: str, obs_dim: int, act_dim: int, **kw) -> QCritic:
+    """A q(x, u) critic of ``kind`` in :data:`CRITIC_KINDS`; ``kw``: ``hidden_sizes``,
+    ``activation`` (mlp), ``dtype``."""
+    return QCritic(kind, obs_dim, act_dim, **kw)
+
+
+def make_v_critic(kind: str, obs_dim: int, **kw) -> VCritic:
+    """A v(x) critic of ``kind`` in :data:`CRITIC_KINDS`; ``kw`` as :func:`make_q_critic`."""
+    return VCritic(kind, obs_dim, **kw)
+
+
+# --------------------------------------------------------------------------- TD losses
+
+
+def batch_next_actions(actions: torch.Tensor, final_next_actions: torch.Tensor | None = None
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The next action u_{k+1} of every transition of trajectories ``actions`` (n, T, m), for (8.14).
+
+    u_{k+1} = ``actions[:, k+1]`` for k < T-1. The last transition's next action is not in
+    the batch (the episode was truncated, or ends): pass ``final_next_actions`` (n, m),
+    sampled from the policy at ``next_obs[:, -1]``, or leave it ``None`` and the returned
+    ``valid`` mask (n, T) drops those transitions. (After a *termination* the next action
+    is never used.)
+    """
+    if actions.ndim != 3:
+        raise ValueError(f"actions must have shape (n_traj, T, act_dim); got {tuple(actions.shape)}")
+    n, T, m = actions.shape
+    valid = torch.ones(n, T, dtype=torch.bool, device=actions.device)
+    if final_next_actions is None:
+        last = torch.zeros_like(actions[:, :1])
+        valid[:, -1] = False
+    else:
+        if tuple(final_next_actions.shape) != (n, m):
+            raise ValueError(f"final_next_actions must have shape ({n}, {m}); got {tuple(final_next_actions.shape)}")
+        last = final_next_actions[:, None].to(actions.dtype)
+    return torch.cat([actions[:, 1:], last], dim=1), valid
+
+
+def _as_tensor_like(x, like: torch.Tensor, dtype=None) -> torch.Tensor:
+    t = x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x))
+    return t.detach().to(device=like.device, dtype=dtype or like.dtype)
+
+
+def _flags(x, shape, name, like) -> torch.Tensor:
+    if x is None:
+        return torch.zeros(shape, dtype=torch.bool, device=like.device)
+    t = _as_tensor_like(x, like, torch.bool)
+    if tuple(t.shape) != tuple(shape):
+        raise ValueError(f"{name} must have the shape of rewards {tuple(shape)}; got {tuple(t.shape)}")
+    return t
+
+
+def _masked_mean(sq: torch.Tensor, mask) -> torch.Tensor:
+    if mask is None:
+        return sq.mean()
+    m = _as_tensor_like(mask, sq)
+    if m.shape != sq.shape:
+        raise ValueError(f"mask must have the shape of rewards {tuple(sq.shape)}; got {tuple(m.shape)}")
+    return (sq * m).sum() / m.sum().clamp(min=1)
+
+
+def _td_loss(pred: torch.Tensor, next_fn, rewards, terminated, gamma: float, target: str, mask) -> torch.Tensor:
+    if target not in TD_TARGETS:
+        raise ValueError(f"unknown TD target {target!r}; known: {TD_TARGETS}")
+    rewards = _as_tensor_like(rewards, pred)
+    if rewards.shape != pred.shape:
+        raise ValueError(f"rewards must have the critic's batch shape {tuple(pred.shape)}; got {tuple(rewards.shape)}")
+    term = _flags(terminated, rewards.shape, "terminated", pred)
+    if target == "semi_gradient":
+        with torch.no_grad():
+            nxt = next_fn()
+    else:
+        nxt = next_fn()
+    # where, not multiply: a terminated transition's next value may be garbage (NaN) and is unused
+    nxt = torch.where(term, torch.zeros_like(nxt), nxt)
+    y = td_targets(rewards, nxt, term, gamma)
+    return _masked_mean((pred - y) ** 2, mask)
+
+
+def q_td_loss(critic: QCritic, obs, actions, rewards, next_obs, next_actions, terminated=None, gamma: float = 0.99,
+              *, target: str = "semi_gradient", target_critic: QCritic | None = None, mask=None) -> torch.Tensor:
+    """TD loss for q, (8.14): mean_k (q(x_k, u_k) - r_k - gamma (1 - term_k) q(x_{k+1}, u_{k+1}))^2.
+
+    The next action u_{k+1} is the batch's (see :func:`batch_next_actions`), which makes
+    this the on-policy (SARSA-style) evaluation of the policy that collected the data.
+    ``terminated`` zeroes the bootstrap; a truncation does not (pass the true final
+    ``next_obs``, not a reset observation, and a next action from the policy), because
+    the state after a time limit still has a value. ``mask`` (0/1, shape of rewards) drops
+    transitions, e.g. those without a next action.
+
+    ``target="semi_gradient"`` (default) evaluates r + gamma q(x', u') under ``no_grad``
+    (with ``target_critic`` if given, e.g. a Polyak copy): its fixed point is LSTD, which
+    is the true q whenever the class contains it (the quadratic critic on LQR).
+    ``target="residual"`` differentiates through both terms, the chapter's literal argmin;
+    with stochastic transitions that minimiser is biased (it also shrinks
+    gamma^2 Var[q(x', u') | x, u], the double-sampling problem), hence not the default.
+    All inputs are detached: gradients reach the critic's parameters only.
+    """
+    obs, actions = _as_tensor_like(obs, _ref(critic)), _as_tensor_like(actions, _ref(critic))
+    next_obs, next_actions = _as_tensor_like(next_obs, obs), _as_tensor_like(next_actions, obs)
+    nxt_critic = target_critic if target_critic is not None else critic
+    pred = critic(obs, actions)
+    return _td_loss(pred, lambda: nxt_critic(next_obs, next_actions), rewards, terminated, gamma, target, mask)
+
+
+def v_td_loss(critic: VCritic, obs, rewards, next_obs, terminated=None, gamma: float = 0.99, *,
+              target: str = "semi_gradient", target_critic: VCritic | None = None, mask=None) -> torch.Tensor:
+    """TD loss for v, (8.16): mean_k (v(x_k) - r_k - gamma (1 - term_k) v(x_{k+1}))^2.
+
+    Same conventions as :func:`q_td_loss` (semi-gradient default; bootstrap on truncation,
+    not on termination; gradients reach the critic only).
+    """
+    obs = _as_tensor_like(obs, _ref(critic))
+    next_obs = _as_tensor_like(next_obs, obs)
+    nxt_critic = target_critic if target_critic is not None else critic
+    pred = critic(obs)
+    return _td_loss(pred, lambda: nxt_critic(next_obs), rewards, terminated, gamma, target, mask)
+
+
+def _ref(module: nn.Module) -> torch.Tensor:
+    return next(module.parameters())
+
+
+# --------------------------------------------------------------------------- closed-form fits
+
+
+def _solve_td(F: torch.Tensor, F_next: torch.Tensor, r: torch.Tensor, alive: torch.Tensor, w: torch.Tensor,
+              gamma: float, method: str, ridge: float) -> torch.Tensor:
+    """phi for features F (N, f), next features F_next, rewards r, bootstrap flags alive, weights w."""
+    if method not in LSTD_METHODS:
+        raise ValueError(f"unknown method {method!r}; known: {LSTD_METHODS}")
+    F, F_next, r, alive, w = (t.double() for t in (F, F_next, r, alive, w))
+    D = F - gamma * alive[:, None] * F_next  # the TD "design": (q(x,u) - gamma q(x',u')) = D phi
+    eye = torch.eye(F.shape[1], dtype=F.dtype)
+    if method == "lstd":
+        # semi-gradient fixed point: sum_k w_k f_k (D_k phi - r_k) = 0
+        A = F.T @ (w[:, None] * D) + ridge * eye
+        b = F.T @ (w * r)
+    else:
+        # literal argmin of (8.14)/(8.16): least squares in D phi = r
+        A = D.T @ (w[:, None] * D) + ridge * eye
+        b = D.T @ (w * r)
+    return torch.linalg.lstsq(A, b[:, None], driver="gelsd").solution[:, 0]
+
+
+def _flat(t: torch.Tensor, trailing: int) -> torch.Tensor:
+    return t.reshape(-1, *t.shape[t.ndim - trailing:]) if trailing else t.reshape(-1)
+
+
+@torch.no_grad()
+def lstd_q(critic: QCritic, obs, actions, rewards, next_obs, next_actions, terminated=None, gamma: float = 0.99, *,
+           mask=None, method: str = "lstd", ridge: float = 0.0) -> torch.Tensor:
+    """Closed-form fit of a linear/quadratic q to (8.14) (LSTD-Q); writes and returns phi.
+
+    With q = f(x, u)^T phi the TD residual is delta_k = (f_k - gamma alive_k f'_k)^T phi - r_k.
+    ``method="lstd"`` (default) solves sum_k f_k delta_k = 0, the fixed point of the
+    semi-gradient TD iteration (:func:`q_td_loss` with its default target): consistent for
+    the policy's q when the class contains it. ``method="residual"`` minimises
+    sum_k delta_k^2, the literal argmin of (8.14) (a least-squares problem, as the chapter
+    notes), biased under stochastic transitions. ``ridge`` adds ridge * I. Same data
+    conventions as :func:`q_td_loss`; solved in float64.
+    """
+    ref = _ref(critic)
+    obs, actions = _as_tensor_like(obs, ref), _as_tensor_like(actions, ref)
+    next_obs, next_actions = _as_tensor_like(next_obs, ref), _as_tensor_like(next_actions, ref)
+    r = _as_tensor_like(rewards, ref)
+    term = _flags(terminated, r.shape, "terminated", ref)
+    w = torch.ones_like(r) if mask is None else _as_tensor_like(mask, ref)
+    F = _flat(critic.features(obs, actions), 1)
+    F_next = _flat(critic.features(next_obs, next_actions), 1)
+    F_next = torch.where(_flat(term, 0)[:, None], torch.zeros_like(F_next), F_next)
+    phi = _solve_td(F, F_next, _flat(r, 0), (~_flat(term, 0)).to(F.dtype), _flat(w, 0), gamma, method, ridge)
+    critic.set_phi(phi)
+    return phi
+
+
+@torch.no_grad()
+def lstd_v(critic: VCritic, obs, rewards, next_obs, terminated=None, gamma: float = 0.99, *,
+           mask=None, method: str = "lstd", ridge: float = 0.0) -> torch.Tensor:
+    """Closed-form fit of a linear/quadratic v to (8.16) (LSTD(0)); writes and returns phi.
+
+    As :func:`lstd_q` with f(x) in place of f(x, u).
+    """
+    ref = _ref(critic)
+    obs, next_obs = _as_tensor_like(obs, ref), _as_tensor_like(next_obs, ref)
+    r = _as_tensor_like(rewards, ref)
+    term = _flags(terminated, r.shape, "terminated", ref)
+    w = torch.ones_like(r) if mask is None else _as_tensor_like(mask, ref)
+    F = _flat(critic.features(obs), 1)
+    F_next = _flat(critic.features(next_obs), 1)
+    F_next = torch.where(_flat(term, 0)[:, None], torch.zeros_like(F_next), F_next)
+    phi = _solve_td(F, F_next, _flat(r, 0), (~_flat(term, 0)).to(F.dtype), _flat(w, 0), gamma, method, ridge)
+    critic.set_phi(phi)
+    return phi
+
+
+@torch.no_grad()
+def least_squares_fit(critic: Critic, targets, obs, actions=None, *, mask=None, ridge: float = 0.0) -> torch.Tensor:
+    """Regress a linear/quadratic critic on given targets (e.g. Monte-Carlo reward-to-go (8.12)):
+    phi = argmin sum_k w_k (f_k^T phi - y_k)^2 + ridge |phi|^2; writes and returns phi."""
+    ref = _ref(critic)
+    obs = _as_tensor_like(obs, ref)
+    F = critic.features(obs) if actions is None else critic.features(obs, _as_tensor_like(actions, ref))
+    y = _as_tensor_like(targets, ref)
+    if y.shape != F.shape[:-1]:
+        raise ValueError(f"targets must have the batch shape {tuple(F.shape[:-1])}; got {tuple(y.shape)}")
+    w = torch.ones_like(y) if mask is None else _as_tensor_like(mask, ref)
+    F, y, w = _flat(F, 1).double(), _flat(y, 0).double(), _flat(w, 0).double()
+    A = F.T @ (w[:, None] * F) + ridge * torch.eye(F.shape[1], dtype=F.dtype)
+    phi = torch.linalg.lstsq(A, (F.T @ (w * y))[:, None], driver="gelsd").solution[:, 0]
+    critic.set_phi(phi)
+    return phi
+
+
+# --------------------------------------------------------------------------- advantage
+
+
+def advantage(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Advantage a(x, u) = q(x, u) - v(x), (8.17)/(8.18): the weight of grad log u_theta in (8.17)."""
+    return q_critic(obs, actions) - v_critic(obs)
+
+
+def consistency_penalty(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, sampled_actions: torch.Tensor, *,
+                        detach: str | None = None) -> torch.Tensor:
+    """Penalty mean_x (v(x) - (1/M) sum_j q(x, u_j))^2 with u_j ~ u_theta(. | x), from (8.15).
+
+    v = E_{u ~ u_theta}[q] (8.15) is what makes E_u[a(x, u)] = 0 (8.18); adding this to the
+    critics' TD losses (8.14), (8.16) pulls partly fitted q and v towards it. ``obs``
+    (..., d); ``sampled_actions`` (M, ..., m), e.g. ``policy(obs).sample((M,))``.
+    ``detach``: ``None`` (gradients reach both critics), ``"q"`` (only v moves) or ``"v"``.
+    With M samples the penalty's expectation includes Var_u[q(x, u)] / M, a constant in v.
+    """
+    if detach not in (None, "q", "v"):
+        raise ValueError(f"detach must be None, 'q' or 'v'; got {detach!r}")
+    if sampled_actions.ndim != obs.ndim + 1 or sampled_actions.shape[1:-1] != obs.shape[:-1]:
+        raise ValueError(f"sampled_actions must have shape (M, {', '.join(map(str, obs.shape[:-1]))}, act_dim) "
+                         f"for obs {tuple(obs.shape)}; got {tuple(sampled_actions.shape)}")
+    M = sampled_actions.shape[0]
+    obs_rep = obs.detach().unsqueeze(0).expand(M, *obs.shape)
+    q_mean = q_critic(obs_rep, sampled_actions.detach()).mean(0)
+    v = v_critic(obs.detach())
+    if detach == "q":
+        q_mean = q_mean.detach()
+    elif detach == "v":
+        v = v.detach()
+    return ((v - q_mean) ** 2).mean()
