@@ -103,7 +103,8 @@ class RayEvaluator:
         try:
             return ray.get(future)
         except ray.exceptions.RayActorError as err:
-            reason = f"Ray actor {w} died ({type(err).__name__})"
+            detail = str(err).strip().splitlines()
+            reason = f"Ray actor {w} died ({type(err).__name__}: {detail[0] if detail else ''})"
         except ray.exceptions.RayTaskError as err:
             reason = f"{type(err.cause).__name__ if err.cause else 'error'}: {err.cause or err}"
         if self.retry:

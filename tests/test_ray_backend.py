@@ -1,0 +1,58 @@
+"""The Ray backend gives the same populations as one process, and names its failures."""
+
+import os
+
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from helpers_envs import DieAlwaysFactory, DieOnceFactory  # noqa: E402
+
+from pg_ext.core.population import (  # noqa: E402
+    Candidate,
+    EvaluationError,
+    InProcessEvaluator,
+    LinearPolicyHead,
+    Population,
+    make_linear_head,
+)
+from pg_ext.core.ray_backend import RayEvaluator  # noqa: E402
+from pg_ext.envs import make_gym_env  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    # Ray's workers must import the test helpers (cloudpickle pickles them by reference)
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": tests_dir + os.pathsep + os.environ.get("PYTHONPATH", "")}})
+    yield
+    ray.shutdown()
+
+
+def test_ray_results_equal_one_process(local_ray):
+    env = make_gym_env("classic/Pendulum-v1")
+    head = make_linear_head(env.observation_space, env.action_space)
+    pop = Population(np.zeros(3), 0.05, 5, [Candidate()] + [Candidate(i, s) for i in range(3) for s in (1.0, -1.0)])
+    seeds = np.arange(14).reshape(7, 2)
+    ref = InProcessEvaluator([make_gym_env("classic/Pendulum-v1") for _ in range(3)], head).evaluate(pop, 2, seeds)
+    with RayEvaluator("classic/Pendulum-v1", head, n_workers=2, envs_per_worker=2) as evaluator:
+        got = evaluator.evaluate(pop, 2, seeds)
+    np.testing.assert_array_equal(got.returns, ref.returns)
+    np.testing.assert_array_equal(got.obs_stats.var, ref.obs_stats.var)
+    assert got.timesteps == ref.timesteps
+    assert ray.is_initialized()  # a Ray started by the caller stays up
+
+
+def test_dead_actor_is_named_and_retry_recovers(local_ray, tmp_path):
+    head = LinearPolicyHead(2, 1)
+    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * 2)
+    seeds = np.arange(2).reshape(2, 1)
+    with RayEvaluator(DieAlwaysFactory(), head, n_workers=1, envs_per_worker=1, task="dying") as evaluator:
+        with pytest.raises(EvaluationError, match=r"dying: Ray actor 0 died.*incomplete"):
+            evaluator.evaluate(pop, 1, seeds)
+    marker = tmp_path / "died-once"
+    with RayEvaluator(DieOnceFactory(str(marker)), head, n_workers=1, envs_per_worker=1, retry=True) as evaluator:
+        result = evaluator.evaluate(pop, 1, seeds)
+    assert (result.lengths == 5).all()
