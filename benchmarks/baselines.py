@@ -61,16 +61,6 @@ ESTIMATORS = [
 ]
 
 
-def finite_horizon_value(system, K, sigma):
-    """Exact v_k(x) = -(x^T P_k x + c_k) of the system's undiscounted finite-horizon episode."""
-    P = system.cost_to_go(K)
-    W = sigma**2 * system.B @ system.B.T + system.noise_std**2 * np.eye(system.state_dim)
-    c = np.zeros(system.horizon + 1)
-    for k in range(system.horizon - 1, -1, -1):
-        c[k] = c[k + 1] + sigma**2 * np.trace(system.R) + np.trace(P[k + 1] @ W)
-    return np.stack(P[: system.horizon]), c[: system.horizon]
-
-
 def run_estimators(log_prob_fn, params, batches, references, values_fn, estimators):
     """Every estimator on every batch (paired: the same draws for all); ``references[r]`` is
     batch r's independent partner. Returns label -> (R, p) array of estimates."""
@@ -149,7 +139,7 @@ def lqr_part(repeats: int, n: int = 32, sigma: float = 0.3, seed: int = 0):
     exact = DEAN.exact_gradient(K, sigma).reshape(-1)
     policy = LinearGaussianPolicy(3, 3, sigma, gain=K, dtype=F64)
     log_prob_fn, params = make_log_prob_fn(policy), policy_parameters(policy)
-    P, c = finite_horizon_value(DEAN, K, sigma)
+    P, c = DEAN.finite_horizon_value_function(K, sigma)
     P_t, c_t = torch.as_tensor(P), torch.as_tensor(c)
 
     def values_fn(obs):

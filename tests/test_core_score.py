@@ -272,15 +272,8 @@ Z_BOUND = 5.0
 
 
 def finite_horizon_value(K, sigma):
-    """The exact time-dependent value v_k(x) = -(x^T P_k x + c_k) of DEAN's 100-step undiscounted
-    episode under u = K x + sigma eps (P_k: the oracle's cost-to-go; c_k: the noise terms)."""
-    P = DEAN.cost_to_go(K)
-    W = sigma**2 * DEAN.B @ DEAN.B.T + DEAN.noise_std**2 * np.eye(DEAN.state_dim)
-    T = DEAN.horizon
-    c = np.zeros(T + 1)
-    for k in range(T - 1, -1, -1):
-        c[k] = c[k + 1] + sigma**2 * np.trace(DEAN.R) + np.trace(P[k + 1] @ W)
-    return np.stack(P[:T]), c[:T]
+    """The exact time-dependent value v_k(x) = -(x^T P_k x + c_k) of DEAN's 100-step episode."""
+    return DEAN.finite_horizon_value_function(K, sigma)
 
 
 def _values(obs, P, c):

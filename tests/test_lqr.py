@@ -97,6 +97,22 @@ def test_discounted_q_function_satisfies_bellman_equation():
     assert expected_q == pytest.approx(-(x @ P @ x + c), rel=1e-10)
 
 
+def test_finite_horizon_value_averages_to_the_exact_return():
+    P, c = DEAN.finite_horizon_value_function(K_HALF, SIGMA)
+    assert P.shape == (100, 3, 3) and c.shape == (100,)
+    # E_{x0 ~ N(0, I)}[v_0(x0)] = -(tr P_0 + c_0) = J(K, sigma)
+    assert -(np.trace(P[0]) + c[0]) == pytest.approx(DEAN.exact_return(K_HALF, SIGMA), rel=1e-12)
+    # v_k(x) = E[r(x, u)] + E[v_{k+1}(x')] at a fixed state, with the one-step expectations exact
+    x = np.array([0.3, -1.0, 2.0])
+    k = 40
+    M = DEAN.A + DEAN.B @ K_HALF
+    expected_reward = -(x @ (DEAN.Q + K_HALF.T @ DEAN.R @ K_HALF) @ x + SIGMA**2 * np.trace(DEAN.R))
+    W = SIGMA**2 * DEAN.B @ DEAN.B.T + DEAN.noise_std**2 * np.eye(3)
+    mean_next = M @ x
+    expected_next = -(mean_next @ P[k + 1] @ mean_next + np.trace(P[k + 1] @ W) + c[k + 1])
+    assert -(x @ P[k] @ x + c[k]) == pytest.approx(expected_reward + expected_next, rel=1e-12)
+
+
 def test_bad_gain_shape_and_unstable_discounting_raise():
     with pytest.raises(ValueError, match=r"shape \(action_dim, state_dim\) = \(3, 3\)"):
         DEAN.exact_return(np.zeros((2, 3)))
