@@ -1,9 +1,81 @@
-"""``python -m benchmarks``: the project's main job.
+"""``python -m benchmarks``: our algorithms beside SB3's and TorchRL's PPO and A2C.
 
-Until the side-by-side suite lands (issue 7) this runs the quick demo of
-:mod:`benchmarks.demo`.
+    python -m benchmarks                              # the quick suite, then its table
+    python -m benchmarks --suite full --out benchmarks/results/full
+    python -m benchmarks --tasks mujoco/HalfCheetah-v5 --algos sb3/LSRS --seeds 3 --budget 3000000
+    python -m benchmarks --list
+
+Runs go to ``--out`` (default ``results/<suite>``) as they finish; started again, a
+suite skips the runs already recorded there. The report is printed at the end and can be
+rebuilt at any time with ``python -m benchmarks.report --results <out>``.
 """
 
-from .demo import main
+from __future__ import annotations
 
-main()
+import argparse
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    from .suites import SUITES
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--suite", choices=sorted(SUITES), default="quick")
+    parser.add_argument("--tasks", nargs="+", help="task ids (default: the suite's)")
+    parser.add_argument("--algos", nargs="+", help="algorithms (default: the suite's); see --list")
+    parser.add_argument("--seeds", type=int, help="number of seeds (default: the suite's)")
+    parser.add_argument("--budget", type=int, help="env steps per run, for every task (default: the suite's)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: cores)")
+    parser.add_argument("--out", type=Path, help="results folder (default: results/<suite>)")
+    parser.add_argument("--retry-errors", action="store_true", help="run again the runs recorded as failed")
+    parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--list", action="store_true", help="list algorithms, tasks and suites, then exit")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from pg_ext.envs import get_task, list_tasks
+
+    from .algorithms import get_runner, known_algorithms
+    from .report import build_report
+    from .runner import run_suite
+    from .suites import SUITES
+
+    args = parse_args(argv)
+    if args.list:
+        print("algorithms:", ", ".join(known_algorithms()))
+        print("tasks:", ", ".join(list_tasks()))
+        for name, suite in SUITES.items():
+            print(f"suite {name}: {len(suite.specs())} runs over {', '.join(suite.tasks)}")
+        return
+    suite = SUITES[args.suite]
+    changes = {}
+    if args.tasks:
+        for task in args.tasks:
+            get_task(task)  # an unknown id lists the known ones
+        changes["tasks"] = list(args.tasks)
+    if args.algos:
+        for algo in args.algos:
+            get_runner(algo)
+        changes["algorithms"] = list(args.algos)
+    if args.seeds:
+        changes["seeds"] = args.seeds
+    if args.budget:
+        changes["budgets"] = {"*": args.budget}
+    suite = dataclasses.replace(suite, **changes)
+    out = args.out or Path("results") / suite.name
+    specs = suite.specs()
+    print(f"suite {suite.name}: {len(specs)} runs ({len(suite.algorithms)} algorithms x {len(suite.tasks)} tasks x "
+          f"{suite.seeds} seeds), {args.workers} workers, results in {out}")
+    start = time.perf_counter()
+    run_suite(specs, out, args.workers, retry_errors=args.retry_errors)
+    print(f"\nsuite finished in {time.perf_counter() - start:.0f} s\n")
+    print(build_report(out, plots=not args.no_plots))
+
+
+if __name__ == "__main__":
+    main()

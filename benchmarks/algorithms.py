@@ -1,0 +1,292 @@
+"""How each algorithm of the suite is trained and evaluated: one runner per framework.
+
+Every runner takes (algorithm, task, seed, budget, evaluation schedule) and returns a
+learning curve of deterministic evaluations, the env steps it took and its wall time
+(evaluation excluded). SB3 algorithms, the frameworks' and ours alike, share one runner:
+ours are drop-in SB3 classes, so the same code trains PPO and LSRS.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import hyperparameters, resolve_policy_kwargs
+
+
+@dataclass
+class RunOutcome:
+    """What one training run produced."""
+
+    curve: list[tuple[int, float]]  # (env steps, mean deterministic eval return)
+    final_return: float
+    final_return_std: float
+    timesteps: int
+    train_seconds: float
+    eval_seconds: float
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EvalSchedule:
+    """Evaluate every ``every`` env steps with ``episodes`` episodes; ``final_episodes`` at the end."""
+
+    every: int
+    episodes: int = 3
+    final_episodes: int = 5
+
+
+# --------------------------------------------------------------------------------------
+# SB3 (the frameworks' PPO/A2C, sb3-contrib ARS, and pg_ext.sb3's classes)
+# --------------------------------------------------------------------------------------
+
+_SB3_CLASSES = {
+    "sb3/PPO": ("stable_baselines3", "PPO", {}),
+    "sb3/A2C": ("stable_baselines3", "A2C", {}),
+    "sb3contrib/ARS": ("sb3_contrib", "ARS", {}),
+    "sb3/LSRS": ("pg_ext.sb3", "LSRS", {}),
+    "sb3/CEM": ("pg_ext.sb3", "CEM", {}),
+    "sb3/PG-none": ("pg_ext.sb3", "PG", {"baseline": "none"}),
+    "sb3/PG-mean": ("pg_ext.sb3", "PG", {"baseline": "mean"}),
+    "sb3/PG-optimal": ("pg_ext.sb3", "PG", {"baseline": "optimal"}),
+    "sb3/PG-value": ("pg_ext.sb3", "PG", {"baseline": "value"}),
+    "sb3/QVAC": ("pg_ext.sb3", "QVAC", {}),
+}
+
+
+def _sb3_class(algorithm: str):
+    module, name, fixed = _SB3_CLASSES[algorithm]
+    try:
+        return getattr(importlib.import_module(module), name), fixed
+    except (ImportError, AttributeError) as err:
+        raise RuntimeError(f"{algorithm}: {module}.{name} is not available ({err})") from err
+
+
+def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    """Train an SB3-style class on ``make_vec_env(task_id)`` with an evaluation callback."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecNormalize, sync_envs_normalization
+
+    from pg_ext.envs import make_vec_env
+
+    torch.set_num_threads(1)
+    cls, fixed = _sb3_class(algorithm)
+    hp = hyperparameters(algorithm, task_id)
+    config = {**hp, **fixed}
+    n_envs = int(hp.pop("n_envs", 1))
+    normalize = bool(hp.pop("normalize", False))
+    policy = hp.pop("policy", "MlpPolicy")
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
+    env = make_vec_env(task_id, n_envs=n_envs, seed=seed)
+    eval_env = make_vec_env(task_id, n_envs=1, seed=seed + 10_000)
+    if normalize:
+        env = VecNormalize(env, norm_obs=True, norm_reward=True)
+        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
+    model = cls(policy, env, seed=seed, verbose=0, **fixed, **hp)
+
+    curve: list[tuple[int, float]] = []
+    timers = {"eval": 0.0}
+
+    def evaluate(episodes: int) -> tuple[float, float]:
+        start = time.perf_counter()
+        if normalize:
+            sync_envs_normalization(model.get_env(), eval_env)
+        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True)
+        timers["eval"] += time.perf_counter() - start
+        return float(mean), float(std)
+
+    class Curve(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_eval = schedule.every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                curve.append((int(self.num_timesteps), evaluate(schedule.episodes)[0]))
+                while self.next_eval <= self.num_timesteps:
+                    self.next_eval += schedule.every
+            return True
+
+    curve.append((0, evaluate(schedule.episodes)[0]))
+    eval_before = timers["eval"]
+    start = time.perf_counter()
+    model.learn(total_timesteps=budget, callback=Curve())
+    # the evaluations made inside learn() are not training time
+    elapsed = time.perf_counter() - start - (timers["eval"] - eval_before)
+    final_mean, final_std = evaluate(schedule.final_episodes)
+    curve.append((int(model.num_timesteps), final_mean))
+    env.close()
+    eval_env.close()
+    return RunOutcome(curve, final_mean, final_std, int(model.num_timesteps), elapsed, timers["eval"], config)
+
+
+# --------------------------------------------------------------------------------------
+# TorchRL (the framework's PPO and A2C trainers; pg_ext.torchrl's parts)
+# --------------------------------------------------------------------------------------
+
+
+def _torchrl_actor_critic(env, hidden: list[int]):
+    """An MLP TanhNormal actor and an MLP value critic, built the way TorchRL's examples do."""
+    import torch
+    from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+    spec = env.action_spec
+    if not hasattr(spec, "space") or spec.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = spec.shape[-1]
+    actor_net = torch.nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=torch.nn.Tanh),
+        NormalParamExtractor(),
+    )
+    actor = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high}, return_log_prob=True,
+    )
+    critic = ValueOperator(
+        MLP(in_features=obs_dim, out_features=1, num_cells=hidden, activation_class=torch.nn.Tanh),
+        in_keys=["observation"],
+    )
+    return actor, critic
+
+
+def torchrl_evaluate(env, policy, episodes: int, seed: int) -> tuple[float, float]:
+    """Mean and std of the return of ``episodes`` deterministic rollouts (the distribution's mode)."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    returns = []
+    env.set_seed(seed)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            rollout = env.rollout(10_000, policy, break_when_any_done=True)
+            returns.append(float(rollout["next", "reward"].sum()))
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def _run_torchrl_trainer(trainer, actor, eval_env, seed: int, schedule: EvalSchedule, config: dict) -> RunOutcome:
+    curve: list[tuple[int, float]] = []
+    timers = {"eval": 0.0}
+    state = {"next": schedule.every}
+
+    def evaluate(episodes: int) -> tuple[float, float]:
+        start = time.perf_counter()
+        out = torchrl_evaluate(eval_env, actor, episodes, seed + 10_000)
+        timers["eval"] += time.perf_counter() - start
+        return out
+
+    def maybe_evaluate():
+        frames = int(trainer.collected_frames)
+        if frames >= state["next"]:
+            curve.append((frames, evaluate(schedule.episodes)[0]))
+            while state["next"] <= frames:
+                state["next"] += schedule.every
+
+    curve.append((0, evaluate(schedule.episodes)[0]))
+    trainer.register_op("post_steps", maybe_evaluate)
+    eval_before = timers["eval"]
+    start = time.perf_counter()
+    trainer.train()
+    elapsed = time.perf_counter() - start - (timers["eval"] - eval_before)
+    final_mean, final_std = evaluate(schedule.final_episodes)
+    frames = int(trainer.collected_frames)
+    curve.append((frames, final_mean))
+    return RunOutcome(curve, final_mean, final_std, frames, elapsed, timers["eval"], config)
+
+
+def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    import torch
+    from torchrl.trainers.algorithms import PPOTrainer
+
+    from pg_ext.envs import make_torchrl_env
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    hp = hyperparameters(algorithm, task_id)
+    env = make_torchrl_env(task_id, seed=seed)
+    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
+    actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
+    trainer = PPOTrainer.from_env(
+        env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=int(hp["frames_per_batch"]),
+        minibatch_size=int(hp["minibatch_size"]), learning_rate=float(hp["learning_rate"]),
+        num_epochs=int(hp["num_epochs"]), progress_bar=False, seed=seed, enable_logging=False,
+    )
+    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, hp)
+
+
+def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    import torch
+    from torchrl.collectors import Collector
+    from torchrl.objectives import A2CLoss
+    from torchrl.trainers.algorithms import A2CTrainer
+
+    from pg_ext.envs import make_torchrl_env
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    hp = hyperparameters(algorithm, task_id)
+    env = make_torchrl_env(task_id, seed=seed)
+    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
+    actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
+    frames_per_batch = int(hp["frames_per_batch"])
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=budget)
+    loss = A2CLoss(actor_network=actor, critic_network=critic)
+    trainer = A2CTrainer(
+        collector=collector, total_frames=budget, frame_skip=1, optim_steps_per_batch=1, loss_module=loss,
+        optimizer=torch.optim.Adam(loss.parameters(), lr=float(hp["learning_rate"])), batch_size=frames_per_batch,
+        progress_bar=False, seed=seed, enable_logging=False,
+    )
+    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, hp)
+
+
+# --------------------------------------------------------------------------------------
+# The random-action floor
+# --------------------------------------------------------------------------------------
+
+
+def run_random(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    """Uniformly random actions: evaluated once; nothing is trained."""
+    from pg_ext.envs import make_gym_env
+
+    env = make_gym_env(task_id, seed=seed + 10_000)
+    env.action_space.seed(seed)
+    start = time.perf_counter()
+    returns = []
+    for _ in range(schedule.final_episodes):
+        env.reset()
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    mean = float(np.mean(returns))
+    return RunOutcome([(0, mean), (budget, mean)], mean, float(np.std(returns)), 0, 0.0,
+                      time.perf_counter() - start, {})
+
+
+RUNNERS: dict[str, Callable[..., RunOutcome]] = {
+    **{name: run_sb3 for name in _SB3_CLASSES},
+    "torchrl/PPO": run_torchrl_ppo,
+    "torchrl/A2C": run_torchrl_a2c,
+    "random": run_random,
+}
+
+
+def known_algorithms() -> list[str]:
+    return list(RUNNERS)
+
+
+def get_runner(algorithm: str) -> Callable[..., RunOutcome]:
+    if algorithm not in RUNNERS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(known_algorithms())}")
+    return RUNNERS[algorithm]

@@ -1,0 +1,206 @@
+"""Tables and learning-curve plots from a suite's run records.
+
+    python -m benchmarks.report                       # results/quick
+    python -m benchmarks.report --results benchmarks/results/full --readme
+
+Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from rliable),
+env steps to the task's reward threshold, wall time and env steps per second. Across
+tasks: the IQM of normalised scores, (score - random) / (best - random), where random is
+the random-action floor and best the best IQM on that task. One PNG per task with every
+algorithm's mean curve and a shaded 95% bootstrap CI of the mean across seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pg_ext.envs import get_task
+
+from .runner import load_records
+
+BOOTSTRAP_REPS = 2000
+
+
+def _iqm_with_ci(scores: np.ndarray) -> tuple[float, float, float]:
+    """IQM of a (runs, tasks) score matrix and its 95% stratified-bootstrap CI (rliable)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    point, interval = rly.get_interval_estimates(
+        {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=BOOTSTRAP_REPS
+    )
+    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+
+
+def steps_to_threshold(curve: list[list[float]], threshold: float | None) -> int | None:
+    """The first evaluated step count whose return reaches the threshold, or None."""
+    if threshold is None:
+        return None
+    for steps, ret in curve:
+        if ret >= threshold:
+            return int(steps)
+    return None
+
+
+def group(records: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """task -> algorithm -> successful records (latest per seed)."""
+    out: dict[str, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    for rec in records:
+        if rec.get("status") == "ok":
+            out[rec["task"]][rec["algorithm"]][rec["seed"]] = rec
+    return {task: {algo: [by_seed[s] for s in sorted(by_seed)] for algo, by_seed in algos.items()}
+            for task, algos in out.items()}
+
+
+def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    ok = {r["key"] for r in records if r.get("status") == "ok"}
+    return [r for r in records if r.get("status") != "ok" and r["key"] not in ok]
+
+
+def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
+    spec = get_task(task)
+    thr = spec.reward_threshold
+    lines = [
+        f"### {task}" + (f" (threshold {thr:g})" if thr is not None else ""),
+        "",
+        "| algorithm | seeds | final return, IQM [95% CI] | steps to threshold | env steps | wall s | env steps/s |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    rows = []
+    for algo, recs in by_algo.items():
+        finals = np.array([[r["final_return"]] for r in recs])
+        iqm, lo, hi = _iqm_with_ci(finals) if len(recs) > 1 else (float(finals[0, 0]),) * 3
+        reached = [steps_to_threshold(r["curve"], thr) for r in recs]
+        if thr is None:
+            thr_text = "n/a"
+        elif all(s is None for s in reached):
+            thr_text = "not reached"
+        else:
+            hits = [s for s in reached if s is not None]
+            thr_text = f"{int(np.median(hits)):,} ({len(hits)}/{len(recs)})"
+        rates = [r["steps_per_second"] for r in recs if r.get("steps_per_second")]
+        rows.append((iqm, f"| {algo} | {len(recs)} | {iqm:.1f} [{lo:.1f}, {hi:.1f}] | {thr_text} | "
+                          f"{int(np.mean([r['timesteps'] for r in recs])):,} | "
+                          f"{np.mean([r['wall_seconds'] for r in recs]):.0f} | "
+                          f"{(f'{np.mean(rates):,.0f}' if rates else 'n/a')} |"))
+    lines += [row for _, row in sorted(rows, key=lambda x: -x[0])]
+    return "\n".join(lines)
+
+
+def normalised_scores(grouped) -> dict[str, np.ndarray]:
+    """algorithm -> (seeds, tasks) normalised final returns, over the tasks every algorithm ran."""
+    per_algo: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    for task, by_algo in grouped.items():
+        if "random" not in by_algo:
+            continue
+        floor = float(np.mean([r["final_return"] for r in by_algo["random"]]))
+        learned = {a: np.array([r["final_return"] for r in recs]) for a, recs in by_algo.items() if a != "random"}
+        if not learned:
+            continue
+        best = max(float(np.mean(v)) for v in learned.values())
+        if best <= floor:  # nothing beat random actions here: no scale to normalise by
+            continue
+        scale = best - floor
+        for algo, finals in learned.items():
+            per_algo[algo][task] = list((finals - floor) / scale)
+    out = {}
+    for algo, by_task in per_algo.items():
+        seeds = min(len(v) for v in by_task.values())
+        out[algo] = np.array([by_task[t][:seeds] for t in sorted(by_task)]).T
+    return out
+
+
+def aggregate_table(grouped) -> str:
+    scores = normalised_scores(grouped)
+    if not scores:
+        return ""
+    lines = [
+        "### Across tasks (normalised: 0 = random actions, 1 = best IQM on the task)",
+        "",
+        "| algorithm | tasks | IQM [95% CI] |",
+        "|---|---:|---|",
+    ]
+    rows = []
+    for algo, mat in scores.items():
+        iqm, lo, hi = _iqm_with_ci(mat) if mat.shape[0] > 1 else (float(np.mean(mat)),) * 3
+        rows.append((iqm, f"| {algo} | {mat.shape[1]} | {iqm:.2f} [{lo:.2f}, {hi:.2f}] |"))
+    lines += [row for _, row in sorted(rows, key=lambda x: -x[0])]
+    return "\n".join(lines)
+
+
+def plot_task(task: str, by_algo: dict[str, list[dict[str, Any]]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    rng = np.random.default_rng(0)
+    for algo, recs in sorted(by_algo.items()):
+        end = max(r["curve"][-1][0] for r in recs) or 1
+        grid = np.linspace(0, end, 50)
+        curves = np.array([np.interp(grid, *np.array(r["curve"], dtype=float).T) for r in recs])
+        mean = curves.mean(axis=0)
+        style = {"linestyle": "--", "color": "grey"} if algo == "random" else {}
+        (line,) = ax.plot(grid, mean, label=algo, **style)
+        if len(recs) > 1:
+            boot = curves[rng.integers(0, len(recs), (500, len(recs)))].mean(axis=1)
+            ax.fill_between(grid, *np.percentile(boot, [2.5, 97.5], axis=0), color=line.get_color(), alpha=0.15)
+    threshold = get_task(task).reward_threshold
+    if threshold is not None:
+        ax.axhline(threshold, color="black", linewidth=0.8, linestyle=":", label="threshold")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("deterministic evaluation return")
+    ax.set_title(task)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_name(task: str) -> str:
+    return task.replace("/", "_") + ".png"
+
+
+def build_report(results_dir: Path, plots: bool = True) -> str:
+    records = load_records(results_dir / "runs.jsonl")
+    if not records:
+        return f"no runs in {results_dir / 'runs.jsonl'}"
+    grouped = group(records)
+    machine = next((r["versions"].get("machine") for r in records if r.get("versions")), "unknown")
+    parts = [f"Results of {results_dir} ({len(records)} records; machine: {machine})", ""]
+    for task in sorted(grouped):
+        parts += [task_table(task, grouped[task]), ""]
+        if plots:
+            plot_task(task, grouped[task], results_dir / "plots" / plot_name(task))
+    agg = aggregate_table(grouped)
+    if agg:
+        parts += [agg, ""]
+    failed = failures(records)
+    if failed:
+        parts += ["### Runs that failed", ""]
+        parts += [f"- {r['key']}: {r.get('error', 'unknown error')}" for r in failed]
+        parts.append("")
+    if plots:
+        parts.append(f"Learning curves: {results_dir / 'plots'}/<task>.png")
+    text = "\n".join(parts)
+    (results_dir / "report.md").write_text(text + "\n")
+    return text
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", type=Path, default=Path("results/quick"))
+    parser.add_argument("--no-plots", action="store_true")
+    args = parser.parse_args(argv)
+    print(build_report(args.results, plots=not args.no_plots))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""The suites: which algorithms, tasks, seeds and budgets a benchmark run covers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .algorithms import EvalSchedule
+from .runner import RunSpec
+
+OURS_SB3 = ["sb3/LSRS", "sb3/CEM", "sb3/PG-none", "sb3/PG-mean", "sb3/PG-optimal", "sb3/PG-value", "sb3/QVAC"]
+OURS_TORCHRL = ["torchrl/LSRS", "torchrl/CEM", "torchrl/PG", "torchrl/QVAC"]
+BUILTINS = ["sb3/PPO", "sb3/A2C", "torchrl/PPO", "torchrl/A2C"]
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A named grid; ``budgets`` maps a task to env steps (``"*"`` for the rest)."""
+
+    name: str
+    algorithms: list[str]
+    tasks: list[str]
+    seeds: int
+    budgets: dict[str, int]
+    evaluations: int = 5  # evaluation points along the budget
+    eval_episodes: int = 3
+    final_episodes: int = 5
+    algorithm_budgets: dict[str, int] = field(default_factory=dict)  # a multiple of the task budget
+
+    def budget(self, algorithm: str, task: str) -> int:
+        base = self.budgets.get(task, self.budgets.get("*"))
+        return int(base * self.algorithm_budgets.get(algorithm, 1))
+
+    def specs(self) -> list[RunSpec]:
+        out = []
+        for task in self.tasks:
+            for algorithm in self.algorithms:
+                budget = self.budget(algorithm, task)
+                schedule = EvalSchedule(every=max(1, budget // self.evaluations), episodes=self.eval_episodes,
+                                        final_episodes=self.final_episodes)
+                for seed in range(self.seeds):
+                    out.append(RunSpec(algorithm, task, seed, budget, schedule))
+        return out
+
+
+QUICK = Suite(
+    name="quick",
+    algorithms=["random", *BUILTINS, *OURS_SB3, *OURS_TORCHRL],
+    tasks=["classic/Pendulum-v1", "dmc/cartpole-swingup", "mujoco/Swimmer-v5"],
+    seeds=2,
+    budgets={"classic/Pendulum-v1": 6_000, "*": 8_000},
+    evaluations=2,
+    eval_episodes=1,
+    final_episodes=2,
+)
+
+FULL = Suite(
+    name="full",
+    algorithms=["random", *BUILTINS, *OURS_SB3, *OURS_TORCHRL],
+    tasks=["mujoco/HalfCheetah-v5", "mujoco/Hopper-v5", "mujoco/Swimmer-v5", "dmc/cartpole-swingup",
+           "dmc/cheetah-run"],
+    seeds=5,
+    budgets={"*": 1_000_000},
+    evaluations=20,
+    eval_episodes=5,
+    final_episodes=10,
+    # the random-search methods are cheap per step and need more of them (ARS: 2-12M)
+    algorithm_budgets={"sb3/LSRS": 3, "torchrl/LSRS": 3, "sb3/CEM": 3, "torchrl/CEM": 3},
+)
+
+SUITES = {"quick": QUICK, "full": FULL}

@@ -1,0 +1,66 @@
+"""The benchmark harness: records written as runs finish, resume, report and plots."""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.algorithms import EvalSchedule, get_runner
+from benchmarks.config import hyperparameters
+from benchmarks.report import build_report, normalised_scores, steps_to_threshold
+from benchmarks.runner import RunSpec, load_records, run_suite
+
+
+def _specs(budget=400):
+    schedule = EvalSchedule(every=200, episodes=1, final_episodes=1)
+    return [RunSpec(algo, "classic/Pendulum-v1", seed, budget, schedule)
+            for algo in ("random", "sb3/A2C") for seed in (0, 1)]
+
+
+def test_suite_writes_each_run_resumes_and_reports(tmp_path):
+    records = run_suite(_specs(), tmp_path, workers=1, progress=False)
+    assert [r["status"] for r in records] == ["ok"] * 4
+    a2c = [r for r in records if r["algorithm"] == "sb3/A2C"]
+    for rec in a2c:
+        assert rec["timesteps"] >= 400 and rec["curve"][0][0] == 0 and rec["curve"][-1][0] == rec["timesteps"]
+        assert rec["versions"]["stable-baselines3"].startswith("2.")
+        assert rec["steps_per_second"] > 0 and rec["config"]["n_envs"] == 8  # the zoo's Pendulum A2C setting
+    # a second call finds every run done and adds nothing
+    lines_before = (tmp_path / "runs.jsonl").read_text().count("\n")
+    run_suite(_specs(), tmp_path, workers=1, progress=False)
+    assert (tmp_path / "runs.jsonl").read_text().count("\n") == lines_before
+    text = build_report(tmp_path)
+    assert "### classic/Pendulum-v1" in text and "| sb3/A2C | 2 |" in text and "| random | 2 |" in text
+    assert (tmp_path / "plots" / "classic_Pendulum-v1.png").stat().st_size > 1000
+    assert (tmp_path / "report.md").exists()
+
+
+def test_a_torn_last_line_is_skipped_and_errors_are_recorded(tmp_path):
+    path = tmp_path / "runs.jsonl"
+    path.write_text(json.dumps({"key": "a", "status": "ok"}) + "\n" + '{"key": "b", "sta')
+    assert [r["key"] for r in load_records(path)] == ["a"]
+    # a run that fails is recorded with its error, and the suite goes on
+    bad = RunSpec("torchrl/A2C", "classic/CartPole-v1", 0, 10, EvalSchedule(every=5))
+    records = run_suite([bad], tmp_path / "other", workers=1, progress=False)
+    assert records[0]["status"] == "error" and "continuous action space" in records[0]["error"]
+    with pytest.raises(ValueError, match="unknown algorithm 'sb3/NoSuch'; known: .*sb3/PPO"):
+        get_runner("sb3/NoSuch")
+
+
+def test_steps_to_threshold_and_normalised_scores():
+    assert steps_to_threshold([[0, -5.0], [100, 2.0], [200, 9.0]], 1.0) == 100
+    assert steps_to_threshold([[0, -5.0]], 1.0) is None and steps_to_threshold([[0, 1.0]], None) is None
+    rec = lambda algo, seed, ret: {"algorithm": algo, "seed": seed, "final_return": ret}  # noqa: E731
+    grouped = {"t": {"random": [rec("random", 0, 0.0), rec("random", 1, 0.0)],
+                     "a": [rec("a", 0, 10.0), rec("a", 1, 20.0)],
+                     "b": [rec("b", 0, 5.0), rec("b", 1, 5.0)]}}
+    scores = normalised_scores(grouped)
+    np.testing.assert_allclose(scores["a"][:, 0], [10 / 15, 20 / 15])
+    np.testing.assert_allclose(scores["b"][:, 0], [5 / 15, 5 / 15])
+
+
+def test_hyperparameters_merge_defaults_with_task_values():
+    hp = hyperparameters("sb3/PPO", "mujoco/HalfCheetah-v5")
+    assert hp["policy"] == "MlpPolicy" and hp["normalize"] is True and hp["n_steps"] == 512
+    assert hyperparameters("sb3/PPO", "lqr/dean") == {"policy": "MlpPolicy", "n_envs": 1, "normalize": False}
+    assert hyperparameters("sb3/PG-mean", "lqr/dean")["policy"] == "MlpPolicy"
