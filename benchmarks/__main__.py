@@ -27,7 +27,8 @@ def parse_args(argv=None):
     parser.add_argument("--tasks", nargs="+", help="task ids (default: the suite's)")
     parser.add_argument("--algos", nargs="+", help="algorithms (default: the suite's); see --list")
     parser.add_argument("--seeds", type=int, help="number of seeds (default: the suite's)")
-    parser.add_argument("--budget", type=int, help="env steps per run, for every task (default: the suite's)")
+    parser.add_argument("--budget", type=int, help="env steps per run, for every task and algorithm "
+                        "(default: the suite's)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: cores)")
     parser.add_argument("--out", type=Path, help="results folder (default: results/<suite>)")
     parser.add_argument("--retry-errors", action="store_true", help="run again the runs recorded as failed")
@@ -64,8 +65,9 @@ def main(argv=None) -> None:
         changes["algorithms"] = list(args.algos)
     if args.seeds:
         changes["seeds"] = args.seeds
-    if args.budget:
+    if args.budget:  # exactly this many env steps for every run
         changes["budgets"] = {"*": args.budget}
+        changes["algorithm_budgets"] = {}
     suite = dataclasses.replace(suite, **changes)
     out = args.out or Path("results") / suite.name
     specs = suite.specs()
