@@ -38,6 +38,7 @@ from pg_ext.core.score import (
     policy_gradient,
     policy_parameters,
 )
+from pg_ext.diagnostics.rollouts import exact_lqr_values, time_to_go_features
 from pg_ext.envs.lqr import DEAN
 
 F64 = torch.float64
@@ -139,12 +140,7 @@ def lqr_part(repeats: int, n: int = 32, sigma: float = 0.3, seed: int = 0):
     exact = DEAN.exact_gradient(K, sigma).reshape(-1)
     policy = LinearGaussianPolicy(3, 3, sigma, gain=K, dtype=F64)
     log_prob_fn, params = make_log_prob_fn(policy), policy_parameters(policy)
-    P, c = DEAN.finite_horizon_value_function(K, sigma)
-    P_t, c_t = torch.as_tensor(P), torch.as_tensor(c)
-
-    def values_fn(obs):
-        obs = torch.as_tensor(obs)
-        return -(torch.einsum("ntd,tde,nte->nt", obs, P_t, obs) + c_t)
+    values_fn = exact_lqr_values(DEAN, K, sigma)
 
     rng = np.random.default_rng(seed)
 
@@ -191,8 +187,7 @@ def mujoco_part(repeats: int, n: int = 16, horizon: int = 200, sigma: float = 0.
     log_prob_fn, params = make_log_prob_fn(policy), policy_parameters(policy)
 
     def with_time(obs):
-        ttg = (horizon - np.arange(horizon)) / horizon
-        return np.concatenate([obs, np.broadcast_to(ttg[None, :, None], obs.shape[:2] + (1,))], axis=-1)
+        return time_to_go_features(obs, horizon)
 
     # fit the value baseline on separate data: Monte-Carlo reward-to-go (8.12) as targets
     fit_obs, fit_rew = [], []
