@@ -236,18 +236,7 @@ class LQREnv(gym.Env):
         return self.system.exact_return(K, sigma)
 
     def finite_horizon_value_function(self, K: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-        """The policy's exact time-dependent value v_k(x) = -(x^T P_k x + c_k), k = 0..horizon-1.
-
-        P_k is :meth:`cost_to_go`; c_k = c_{k+1} + sigma^2 tr R + tr(P_{k+1} W) with
-        W = sigma^2 B B^T + noise_std^2 I and c_horizon = 0: the cost of the action noise
-        now and of all the noise still to enter. Returns ``(P, c)`` of shapes (T, d, d), (T,).
-        """
-        P = self.cost_to_go(K)
-        W = sigma**2 * self.B @ self.B.T + self.noise_std**2 * np.eye(self.state_dim)
-        c = np.zeros(self.horizon + 1)
-        for k in range(self.horizon - 1, -1, -1):
-            c[k] = c[k + 1] + sigma**2 * np.trace(self.R) + np.trace(P[k + 1] @ W)
-        return np.stack(P[: self.horizon]), c[: self.horizon]
+        return self.system.finite_horizon_value_function(K, sigma)
 
     def exact_gradient(self, K: np.ndarray, sigma: float = 0.0) -> np.ndarray:
         return self.system.exact_gradient(K, sigma)

@@ -127,3 +127,5 @@ def test_env_exposes_the_oracle():
     np.testing.assert_array_equal(env.optimal_gain(), DEAN.optimal_gain())
     assert env.exact_return(K_HALF, SIGMA) == DEAN.exact_return(K_HALF, SIGMA)
     np.testing.assert_array_equal(env.exact_gradient(K_HALF, SIGMA), DEAN.exact_gradient(K_HALF, SIGMA))
+    np.testing.assert_array_equal(env.finite_horizon_value_function(K_HALF, SIGMA)[1],
+                                  DEAN.finite_horizon_value_function(K_HALF, SIGMA)[1])
