@@ -1,0 +1,575 @@
+"""What CEM and LSRS share on Stable-Baselines3: env handling, the learn loop, the evaluation paths, save/load.
+
+The math of an iteration lives in :mod:`pg_ext.core.searchers` (ask/tell); this module
+only runs populations on the user's envs and speaks SB3 (callbacks, logger, buffers).
+
+Evaluation paths, chosen per ``learn`` call (``evaluation="auto"``):
+
+- ``"envs"`` -- the VecEnv is a plain ``DummyVecEnv`` with no ``VecEnvWrapper`` on top:
+  its sub-envs (``vec_env.envs``, with all their gymnasium wrappers, Monitor included)
+  are stepped directly by :func:`pg_ext.core.population.evaluate_jobs`, the fast pool
+  that resets each (candidate, episode) job with its own seed. Results then depend only
+  on (seed, iteration, theta): not on the number of envs, and the same as with worker
+  processes. ``callback.on_step()`` is called once per env step (``num_timesteps`` + 1
+  each time).
+- ``"vec_env"`` -- anything else (``VecNormalize``, ``VecFrameStack``, ``VecMonitor``,
+  ``SubprocVecEnv``, ...): :class:`VecEnvEvaluator` steps the VecEnv as it is, all
+  sub-envs together; each sub-env takes the next job when its episode ends, and sub-envs
+  with no job left keep stepping (acting with the current solution) until the
+  population is done. A VecEnv cannot reset one sub-env with a chosen seed, so
+  determinism comes from seeding the whole VecEnv at the start of every population with
+  a seed drawn from (seed, iteration) -- sub-env i gets ``s + i`` at the
+  ``vec_env.reset()`` that starts the population -- and from auto-resets continuing
+  each sub-env's random stream. Same seed, same machine: the same learning curve, also
+  across save/load. Common random numbers cannot be imposed here.
+  ``callback.on_step()`` is called once per ``vec_env.step`` (``num_timesteps`` +
+  ``n_envs``, idle sub-envs included), as SB3's own algorithms do.
+- ``"processes"`` (``n_workers > 1``) -- :class:`pg_ext.core.population.ProcessPoolEvaluator`
+  on envs the workers build from a task id, gymnasium id or picklable factory; the
+  population's results are identical to the ``"envs"`` path for the same seed. The
+  callback is called once per env step after the population is back.
+
+A callback returning False stops training at once; the population in flight is dropped
+(the searcher is not told), so the policy stays at the last complete iteration.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from typing import Any, Callable, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
+
+from pg_ext.core.population import (
+    EvaluationError,
+    EvaluationStopped,
+    InProcessEvaluator,
+    JobResult,
+    Normalizer,
+    Population,
+    PopulationResult,
+    ProcessPoolEvaluator,
+    assemble,
+    make_jobs,
+)
+
+from .policies import LinearPolicy, MlpPolicy, SearchPolicy
+
+EVALUATION_MODES = ("auto", "envs", "vec_env")
+
+
+def make_env_from_id(env_id: str) -> gym.Env:
+    """A gymnasium env for a pg_ext task id (``"lqr/dean"``) or a gymnasium id (``"Pendulum-v1"``)."""
+    from pg_ext.envs import TASKS, make_gym_env
+
+    if env_id in TASKS:
+        return make_gym_env(env_id)
+    return gym.make(env_id)
+
+
+# ------------------------------------------------------------------------------------
+# Running a population on an SB3 VecEnv
+# ------------------------------------------------------------------------------------
+
+
+class VecEnvEvaluator:
+    """Evaluate populations on an SB3 ``VecEnv`` stepped as it is (wrappers, VecNormalize, subprocesses).
+
+    Each sub-env takes the next (candidate, episode) job, in job order, when its episode
+    ends (the VecEnv auto-resets it); sub-envs with no job left step on with the
+    population's base parameters, and their steps are counted. Every population starts
+    with ``vec_env.seed(s)`` and ``vec_env.reset()``, ``s`` the first of the population's
+    episode seeds, so the evaluation is a function of (seed, iteration, theta).
+
+    Returns are sums of the rewards ``step`` returns, except under a reward-normalising
+    ``VecNormalize``, whose ``get_original_reward()`` is used: the search maximises the
+    env's return, and ``reward_offset`` stays in env units.
+
+    :param vec_env: the VecEnv
+    :param head: the batched policy (``actions(params (n, p), obs (n, d))``)
+    :param task: a name for error messages
+    """
+
+    def __init__(self, vec_env: VecEnv, head, task: str = "env"):
+        self.vec_env = vec_env
+        self.head = head
+        self.task = task
+        vec_normalize = unwrap_vec_normalize(vec_env)
+        self._original_reward = vec_normalize if vec_normalize is not None and vec_normalize.norm_reward else None
+
+    def evaluate(
+        self,
+        population: Population,
+        episodes: int,
+        seeds: np.ndarray,
+        normalizer: Normalizer | None = None,
+        reward_offset: float = 0.0,
+        on_step: Callable[[dict[str, Any]], bool] | None = None,
+    ) -> PopulationResult:
+        """Run every job of ``population``; ``on_step(step_locals)`` after each ``vec_env.step``.
+
+        ``step_locals`` holds ``n_envs``, ``actions``, ``new_obs``, ``rewards``, ``dones``
+        and ``infos``; ``on_step`` returning False raises :class:`EvaluationStopped`.
+        """
+        env, n = self.vec_env, self.vec_env.num_envs
+        n_cand = len(population.candidates)
+        jobs = make_jobs(n_cand, episodes, seeds)
+        params = population.parameters()
+        obs_dim = int(np.prod(env.observation_space.shape))
+        vec_seed = int(np.asarray(seeds).flat[0])
+        env.seed(vec_seed)
+        obs = env.reset()
+
+        pending = list(reversed(jobs))  # pop() takes jobs in order
+        job_of: list = [None] * n
+        pool_params = np.repeat(population.base[None, :], n, axis=0)  # idle sub-envs act with the base
+        ret_raw = [0.0] * n
+        ep_steps = [0] * n  # steps into each sub-env's current episode (job or not)
+        obs_sum = np.zeros((n, obs_dim))
+        obs_sumsq = np.zeros((n, obs_dim))
+        finished: list[JobResult] = []
+
+        def start(i: int) -> None:
+            if pending:
+                job = pending.pop()
+                job_of[i] = job
+                pool_params[i] = params[job.candidate]
+                ret_raw[i] = 0.0
+                obs_sum[i] = 0.0
+                obs_sumsq[i] = 0.0
+            else:
+                job_of[i] = None
+                pool_params[i] = population.base
+
+        def where(i: int) -> str:
+            job = job_of[i]
+            what = f"candidate {job.candidate}, episode {job.episode}" if job is not None else "no job (idle)"
+            return (f"step {ep_steps[i]} of sub-env {i} ({what}); the VecEnv was seeded with {vec_seed} "
+                    f"(sub-env i gets {vec_seed} + i) at the start of this population")
+
+        for i in range(n):
+            start(i)
+        busy = [i for i in range(n) if job_of[i] is not None]
+        while busy:
+            x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
+            finite = np.isfinite(x).all(axis=1)
+            if not finite.all():
+                raise EvaluationError(f"{self.task}: non-finite observation at {where(int(np.flatnonzero(~finite)[0]))}")
+            rows = slice(None) if len(busy) == n else busy
+            obs_sum[rows] += x[rows]
+            obs_sumsq[rows] += x[rows] * x[rows]
+            if normalizer is not None:
+                x = (x - normalizer.mean) / normalizer.std
+            actions = self.head.actions(pool_params, x)
+            try:
+                obs, rewards, dones, infos = env.step(actions)
+            except Exception as err:  # noqa: BLE001 - re-raised with the population named
+                raise EvaluationError(f"{self.task}: vec_env.step failed: {err!r}; seed {vec_seed}") from err
+            raw_rewards = self._original_reward.get_original_reward() if self._original_reward is not None else rewards
+            raw_rewards = np.asarray(raw_rewards, dtype=np.float64).reshape(n)
+            ok = np.isfinite(raw_rewards)
+            if not ok.all():
+                i = int(np.flatnonzero(~ok)[0])
+                raise EvaluationError(f"{self.task}: non-finite reward {raw_rewards[i]} at {where(i)}")
+            for i in range(n):
+                ep_steps[i] += 1
+                job = job_of[i]
+                if job is not None:
+                    ret_raw[i] += float(raw_rewards[i])
+                if dones[i]:
+                    if job is not None:
+                        length = ep_steps[i]
+                        finished.append(JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * length, length,
+                                                  obs_sum[i].copy(), obs_sumsq[i].copy()))
+                        start(i)
+                    ep_steps[i] = 0
+            busy = [i for i in range(n) if job_of[i] is not None]
+            if on_step is not None and not on_step(
+                {"n_envs": n, "actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
+            ):
+                raise EvaluationStopped(len(finished))
+        return assemble(finished, n_cand, episodes, obs_dim)
+
+
+# ------------------------------------------------------------------------------------
+# Progress bar counting timesteps, not calls
+# ------------------------------------------------------------------------------------
+
+
+class _TimestepProgressBar(ProgressBarCallback):
+    """SB3's progress bar advanced by ``num_timesteps``, which is not ``n_envs`` per call on every path."""
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self._shown = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        self.pbar.update(self.model.num_timesteps - self._shown)
+        self._shown = self.model.num_timesteps
+        return True
+
+
+# ------------------------------------------------------------------------------------
+# The algorithm base class
+# ------------------------------------------------------------------------------------
+
+
+class PopulationAlgorithm(BaseAlgorithm):
+    """Base of :class:`pg_ext.sb3.CEM` and :class:`pg_ext.sb3.LSRS`: an ask/tell searcher on SB3 envs.
+
+    Subclasses build their searcher (:meth:`_make_searcher`), name the current solution
+    (:meth:`_solution`), refresh scheduled hyperparameters (:meth:`_before_ask`) and
+    log what an iteration did (:meth:`_record`).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[SearchPolicy]]] = {"LinearPolicy": LinearPolicy, "MlpPolicy": MlpPolicy}
+    supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box, spaces.Discrete)
+    policy: SearchPolicy
+
+    def __init__(
+        self,
+        policy: str | type[SearchPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Callable[[float], float],
+        episodes_per_candidate: int,
+        normalize_observations: bool,
+        reward_offset: float,
+        n_workers: int,
+        envs_per_worker: int,
+        worker_env: str | Callable[[], gym.Env] | None,
+        evaluation: str,
+        zero_policy: bool,
+        policy_kwargs: dict[str, Any] | None,
+        stats_window_size: int,
+        tensorboard_log: str | None,
+        seed: int | None,
+        verbose: int,
+        device: th.device | str,
+    ):
+        # The env is attached below, not by BaseAlgorithm: SB3 asserts finite Box bounds,
+        # and the LQR task's controls are unbounded (clipping is skipped where bounds are infinite).
+        super().__init__(
+            policy,
+            None,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        if self.device.type != "cpu":
+            if str(device) != "auto":
+                warnings.warn(f"{type(self).__name__} evaluates populations on the CPU; device={device!r} is ignored")
+            self.device = th.device("cpu")
+        if evaluation not in EVALUATION_MODES:
+            raise ValueError(f"evaluation must be one of {EVALUATION_MODES}; got {evaluation!r}")
+        if n_workers < 0 or envs_per_worker < 1:
+            raise ValueError(f"n_workers must be >= 0 and envs_per_worker >= 1; got {n_workers}, {envs_per_worker}")
+        if episodes_per_candidate < 1:
+            raise ValueError(f"episodes_per_candidate must be >= 1; got {episodes_per_candidate}")
+        self.episodes_per_candidate = episodes_per_candidate
+        self.normalize_observations = normalize_observations
+        self.reward_offset = float(reward_offset)
+        self.n_workers = n_workers
+        self.envs_per_worker = envs_per_worker
+        self.worker_env = worker_env
+        self.evaluation = evaluation
+        self.zero_policy = zero_policy
+        self._searcher = None
+        self._search_state: dict[str, Any] | None = None  # only set while saving / loading
+        if env is not None:
+            self._attach_env(env)
+            self._check_workers()
+
+    # ---- env -------------------------------------------------------------------------
+
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        name = type(self).__name__
+        if not isinstance(action_space, self.supported_action_spaces):
+            supported = ", ".join(s.__name__ for s in self.supported_action_spaces)
+            raise ValueError(f"{name} does not support the action space {action_space}; supported: {supported}")
+        if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
+            raise ValueError(f"{name} needs a flat (1-d) Box action space; got {action_space}")
+        if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1):
+            raise ValueError(f"{name} needs a flat (1-d) Box observation space; got {observation_space}")
+
+    def _attach_env(self, env: GymEnv | str) -> None:
+        if isinstance(env, str):
+            if self.worker_env is None:
+                self.worker_env = env  # workers build their envs from the same id
+            env = make_env_from_id(env)
+        env = self._wrap_env(env, self.verbose, monitor_wrapper=True)
+        self._check_spaces(env.observation_space, env.action_space)
+        self.observation_space = env.observation_space
+        self.action_space = env.action_space
+        self.n_envs = env.num_envs
+        self.env = env
+        self._vec_normalize_env = unwrap_vec_normalize(env)
+
+    def _check_workers(self) -> None:
+        if self.n_workers > 1:
+            name = type(self).__name__
+            if self.worker_env is None:
+                raise ValueError(
+                    f"{name}(n_workers={self.n_workers}) evaluates in worker processes, which build their own envs, "
+                    "and a VecEnv instance cannot be sent to them: pass env as a pg_ext task id or gymnasium id "
+                    "(e.g. 'mujoco/Swimmer-v5'), or give worker_env=<id or picklable env factory>; "
+                    "or use n_workers=1 to evaluate on this VecEnv"
+                )
+            if self._vec_normalize_env is not None:
+                raise ValueError(
+                    f"{name}(n_workers={self.n_workers}): worker processes cannot apply the VecNormalize of this env; "
+                    "use normalize_observations=True (ARS's state normalisation) or n_workers=1"
+                )
+
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
+        if isinstance(env, str):
+            env = make_env_from_id(env)
+        env = self._wrap_env(env, self.verbose)
+        self._check_spaces(env.observation_space, env.action_space)
+        super().set_env(env, force_reset=force_reset)
+
+    @classmethod
+    def load(cls, path, env: GymEnv | str | None = None, device: th.device | str = "auto", custom_objects=None,
+             print_system_info: bool = False, force_reset: bool = True, **kwargs):
+        """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``; the search state comes back too."""
+        if isinstance(env, str):
+            env = make_env_from_id(env)
+        return super().load(path, env=env, device=device, custom_objects=custom_objects,
+                            print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+
+    def _task_name(self) -> str:
+        if isinstance(self.worker_env, str):
+            return self.worker_env
+        try:
+            spec = self.env.get_attr("spec", indices=[0])[0]
+            if spec is not None:
+                return spec.id
+        except Exception:  # noqa: BLE001 - a name for messages only
+            pass
+        return type(self.env).__name__
+
+    # ---- model -----------------------------------------------------------------------
+
+    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
+        raise NotImplementedError
+
+    def _solution(self) -> np.ndarray:
+        """The current solution: LSRS's theta, CEM's mean."""
+        raise NotImplementedError
+
+    def _set_solution(self, theta: np.ndarray) -> None:
+        """Move the search to ``theta`` (after ``set_parameters``)."""
+        raise NotImplementedError
+
+    def _episode_seeds(self, seeds: np.ndarray) -> np.ndarray:
+        """The env seeds the population is evaluated under (default: the searcher's)."""
+        return seeds
+
+    def _before_ask(self) -> None:
+        """Refresh scheduled hyperparameters (a function of ``_current_progress_remaining``)."""
+
+    def _record(self, info: dict[str, float], result: PopulationResult) -> None:
+        raise NotImplementedError
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        if not isinstance(self.policy, SearchPolicy):
+            raise ValueError(f"{type(self).__name__} needs a pg_ext.sb3.policies.SearchPolicy; got {self.policy_class}")
+        self.policy = self.policy.to(self.device)
+        theta = np.zeros(self.policy.n_params) if self.zero_policy else self.policy.get_flat_parameters()
+        # with seed=None the searcher's seed comes from numpy's global generator, as SB3 seeds its envs
+        search_seed = self.seed if self.seed is not None else int(np.random.randint(0, 2**31 - 1))
+        self._searcher = self._make_searcher(theta, self.observation_space.shape[0], search_seed)
+        if self._search_state is not None:  # load(): the saved theta / mean, std, iteration, statistics
+            self._searcher.load_state_dict(self._search_state)
+            self._search_state = None
+        self._sync_policy()
+
+    def _sync_policy(self) -> None:
+        """Make the SB3 policy the current solution, with the normalisation the next population uses."""
+        self.policy.set_flat_parameters(self._solution())
+        normalizer = self._searcher.normalizer()
+        if normalizer is None:
+            self.policy.set_observation_normalization(None, None)
+        else:
+            self.policy.set_observation_normalization(normalizer.mean, normalizer.std)
+
+    @property
+    def searcher(self):
+        """The core ask/tell searcher (:mod:`pg_ext.core.searchers`) holding the search state."""
+        return self._searcher
+
+    # ---- save / load -----------------------------------------------------------------
+
+    def set_parameters(self, load_path_or_dict, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        """SB3's ``set_parameters``; the search then continues from the policy's new parameters.
+
+        When the policy's parameters are the current solution already (as in ``load``), the
+        searcher keeps its float64 copy, so continued training stays exact.
+        """
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        theta = self.policy.get_flat_parameters()
+        if not np.array_equal(theta, self._solution().astype(np.float32).astype(np.float64)):
+            self._set_solution(theta)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_searcher"]
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``; the searcher's state (theta or mean and std, iteration, observation statistics) goes with it."""
+        self._search_state = self._searcher.state_dict()
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self._search_state = None
+
+    # ---- learning --------------------------------------------------------------------
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, _TimestepProgressBar()])
+        callback.init_callback(self)
+        return callback
+
+    def _evaluation_path(self) -> str:
+        if self.n_workers > 1:
+            return "processes"
+        plain = type(self.env) is DummyVecEnv
+        if self.evaluation == "auto":
+            return "envs" if plain else "vec_env"
+        if self.evaluation == "envs" and not plain:
+            raise ValueError(
+                f"evaluation='envs' steps the sub-envs of a plain DummyVecEnv; this env is {type(self.env).__name__}"
+                " (use evaluation='vec_env' or 'auto')"
+            )
+        return self.evaluation
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
+        """Search for ``total_timesteps`` env steps (finishing the population in progress), as SB3's ``learn``.
+
+        :param total_timesteps: env steps to train on (a lower bound: the last population is completed)
+        :param callback: callback(s) called at every step; returning False stops training
+        :param log_interval: iterations (populations) between two logger dumps
+        :param tb_log_name: the name of the run for TensorBoard
+        :param reset_num_timesteps: whether to reset ``num_timesteps`` (and the episode buffers)
+        :param progress_bar: display a tqdm/rich progress bar
+        :return: the trained model
+        """
+        self._check_workers()
+        total_timesteps, callback = self._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name,
+                                                      progress_bar)
+        callback.on_training_start(locals(), globals())
+        path = self._evaluation_path()
+        head = self.policy.make_head()
+        task = self._task_name()
+        pool = None
+        if path == "processes":
+            pool = ProcessPoolEvaluator(self.worker_env, head, self.n_workers, self.envs_per_worker, task)
+            evaluator = pool
+        elif path == "envs":
+            evaluator = InProcessEvaluator(self.env.envs, head, task)
+        else:
+            evaluator = VecEnvEvaluator(self.env, head, task)
+        try:
+            while self.num_timesteps < total_timesteps:
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if not self._iteration(path, evaluator, callback):
+                    break
+                if log_interval is not None and self._n_updates % log_interval == 0:
+                    self.dump_logs()
+        finally:
+            if pool is not None:
+                pool.close()
+        callback.on_training_end()
+        return self
+
+    def _iteration(self, path: str, evaluator, callback: BaseCallback) -> bool:
+        """One population: ask, evaluate (calling the callback), tell. False: a callback asked to stop."""
+        self._before_ask()
+        population, seeds = self._searcher.ask()
+        seeds = self._episode_seeds(seeds)
+        normalizer = self._searcher.normalizer()
+        episodes = self.episodes_per_candidate
+        callback.on_rollout_start()
+
+        def on_env_steps(k: int) -> bool:
+            for _ in range(k):
+                self.num_timesteps += 1
+                if not callback.on_step():
+                    return False
+            return True
+
+        def on_vec_step(step_locals: dict[str, Any]) -> bool:
+            self.num_timesteps += step_locals["n_envs"]
+            self._update_info_buffer(step_locals["infos"], step_locals["dones"])
+            callback.update_locals(step_locals)
+            return callback.on_step()
+
+        try:
+            if path == "vec_env":
+                result = evaluator.evaluate(population, episodes, seeds, normalizer, self.reward_offset, on_vec_step)
+            elif path == "envs":
+                result = evaluator.evaluate(population, episodes, seeds, normalizer, self.reward_offset, None,
+                                            on_env_steps)
+            else:
+                result = evaluator.evaluate(population, episodes, seeds, normalizer, self.reward_offset)
+                # the workers ran the steps; the callback sees them now, one call per env step
+                if not on_env_steps(result.timesteps):
+                    raise EvaluationStopped(0)
+        except EvaluationStopped:
+            return False
+        if path != "vec_env":  # the Monitor infos never reached us: report the episodes as Monitor would
+            self._update_info_buffer([
+                {"episode": {"r": round(float(r), 6), "l": int(n), "t": round(time.time() - self.start_time / 1e9, 6)}}
+                for r, n in zip(result.episode_returns.ravel(), result.lengths.ravel())
+            ])
+        callback.on_rollout_end()
+        info = self._searcher.tell(result)
+        self._n_updates += 1
+        self._sync_policy()
+        self.logger.record("train/iteration", self._searcher.iteration)
+        self.logger.record("train/return_std", float(result.returns.std()))
+        self._record(info, result)
+        return True
+
+    def dump_logs(self) -> None:
+        """Write rollout/*, train/* and time/* to the logger."""
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / elapsed)
+        self.logger.record("time/iterations", self._n_updates, exclude="tensorboard")
+        if self.ep_info_buffer is not None and len(self.ep_info_buffer) > 0:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)

@@ -1,0 +1,181 @@
+"""The cross-entropy method (CEM) as a Stable-Baselines3 algorithm."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+
+from pg_ext.core.population import PopulationResult
+from pg_ext.core.search import extra_noise_schedule
+from pg_ext.core.searchers import CEMConfig, CEMSearcher
+
+from ._population_glue import PopulationAlgorithm
+from .policies import SearchPolicy
+
+SelfCEM = TypeVar("SelfCEM", bound="CEM")
+
+
+class CEM(PopulationAlgorithm):
+    """
+    The cross-entropy method: the chapter's section 8.2 and its update (8.7), with the
+    noisy-CEM extra variance of Szita & Lorincz 2006 ("Learning Tetris using the noisy
+    cross-entropy method", Neural Computation 18(12)).
+
+    Each iteration samples ``population_size`` parameter vectors theta^i = mean + std *
+    delta_i, rolls them out and moves the sampling distribution:
+
+    - ``elite="improvement"``: the chapter's rule (8.7): the new mean is the mean of the
+      samples whose return beats J(theta^k) (the mean itself is rolled out too, as one
+      more candidate); std stays ``init_std``;
+    - ``elite=<fraction>``: the usual rule: mean and diagonal std of the best fraction,
+      plus the extra variance Z_t (``extra_noise``, decaying by ``extra_noise_decay`` per
+      iteration under ``extra_noise_schedule``).
+
+    The math is :class:`pg_ext.core.searchers.CEMSearcher`'s; this class runs its
+    populations on SB3 envs (see :mod:`pg_ext.sb3._population_glue` for which evaluation
+    path is used when). Between iterations the policy holds the mean.
+
+    :param policy: the policy: ``"LinearPolicy"``, ``"MlpPolicy"`` or a
+        :class:`pg_ext.sb3.policies.SearchPolicy` subclass
+    :param env: the env to learn on: a VecEnv, a gymnasium env, or a pg_ext task id
+        (``"lqr/dean"``) or gymnasium id
+    :param population_size: samples per iteration
+    :param elite: ``"improvement"`` (the rule of (8.7)) or the elite fraction in (0, 1]
+    :param init_std: initial (and, with ``"improvement"``, constant) std of the samples
+    :param extra_noise: Z_0, the extra variance added to the elite variance
+    :param extra_noise_decay: its decay per iteration (a rate for ``"geometric"``)
+    :param extra_noise_schedule: ``"linear"`` (Z_t = max(Z_0 - decay t, 0)),
+        ``"geometric"`` (Z_0 decay^t) or ``"constant"``
+    :param common_random_numbers: evaluate every candidate of a population under the
+        same env seeds (episode e of each candidate uses one seed), so the elite is chosen
+        on differences between policies, not between noise draws; seeded paths only (a
+        VecEnv cannot be seeded per episode)
+    :param episodes_per_candidate: episodes averaged per candidate
+    :param normalize_observations: ARS V2's state normalisation, (x - mu) / sigma with the
+        statistics of all states seen before the iteration; part of the saved policy
+    :param reward_offset: added to every reward in the search objective (e.g. -1 to
+        cancel Hopper's alive bonus); logged episode returns stay raw
+    :param n_workers: 0 or 1: evaluate in this process; > 1: in worker processes, which
+        need ``env`` given as an id or ``worker_env``
+    :param envs_per_worker: envs each worker steps together
+    :param worker_env: what the workers build their envs from: a task id, gymnasium id or
+        picklable factory (default: ``env`` when it is an id)
+    :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
+        seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``
+    :param zero_policy: start the mean at 0 instead of the policy's initial weights
+    :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``activation_fn``,
+        ``bias``, ``squash_output``)
+    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``
+    :param tensorboard_log: directory for TensorBoard logs (None: none)
+    :param seed: seed of the search (samples and env seeds) and of the envs
+    :param verbose: 0 none, 1 training information, 2 debug
+    :param device: must be the CPU (populations are evaluated there); kept for SB3's signature
+    :param _init_setup_model: whether to build the policy and searcher now
+    """
+
+    def __init__(
+        self,
+        policy: str | type[SearchPolicy],
+        env: GymEnv | str | None,
+        population_size: int = 16,
+        elite: str | float = 0.25,
+        init_std: float = 0.5,
+        extra_noise: float = 0.0,
+        extra_noise_decay: float = 0.0,
+        extra_noise_schedule: str = "linear",
+        common_random_numbers: bool = False,
+        episodes_per_candidate: int = 1,
+        normalize_observations: bool = True,
+        reward_offset: float = 0.0,
+        n_workers: int = 1,
+        envs_per_worker: int = 4,
+        worker_env: str | Callable[[], gym.Env] | None = None,
+        evaluation: str = "auto",
+        zero_policy: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy, env, learning_rate=0.0, episodes_per_candidate=episodes_per_candidate,
+            normalize_observations=normalize_observations, reward_offset=reward_offset, n_workers=n_workers,
+            envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation, zero_policy=zero_policy,
+            policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+            seed=seed, verbose=verbose, device=device,
+        )
+        self.population_size = population_size
+        self.elite = elite
+        self.init_std = init_std
+        self.extra_noise = extra_noise
+        self.extra_noise_decay = extra_noise_decay
+        self.extra_noise_schedule = extra_noise_schedule
+        self.common_random_numbers = common_random_numbers
+        extra_noise_schedule_fn(0, self._config())  # invalid hyperparameters fail here, not at the first learn()
+        if _init_setup_model:
+            self._setup_model()
+
+    def _config(self) -> CEMConfig:
+        return CEMConfig(
+            population_size=self.population_size,
+            init_std=self.init_std,
+            elite=self.elite,
+            extra_noise=self.extra_noise,
+            extra_noise_decay=self.extra_noise_decay,
+            extra_noise_schedule=self.extra_noise_schedule,
+            normalize_observations=self.normalize_observations,
+            episodes_per_candidate=self.episodes_per_candidate,
+            reward_offset=self.reward_offset,
+        )
+
+    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> CEMSearcher:
+        return CEMSearcher(theta, obs_dim, self._config(), seed=seed)
+
+    def _solution(self) -> np.ndarray:
+        return self._searcher.mean
+
+    def _set_solution(self, theta: np.ndarray) -> None:
+        self._searcher.mean = np.asarray(theta, dtype=np.float64).copy()
+
+    def _episode_seeds(self, seeds: np.ndarray) -> np.ndarray:
+        if not self.common_random_numbers:
+            return seeds
+        # every candidate gets candidate 0's seed for each of its episodes
+        return np.repeat(seeds[:1], seeds.shape[0], axis=0)
+
+    def _before_ask(self) -> None:
+        # the hyperparameters are the attributes': changes after load() apply
+        self._searcher.config = self._config()
+
+    def _record(self, info: dict[str, float], result: PopulationResult) -> None:
+        searcher = self._searcher
+        for key in ("std_mean", "return_mean", "return_max"):
+            self.logger.record(f"train/{key}", info[key])
+        self.logger.record("train/mean_norm", float(np.linalg.norm(searcher.mean)))
+        if not searcher.uses_improvement_rule:
+            self.logger.record("train/extra_noise", extra_noise_schedule_fn(searcher.iteration - 1, searcher.config))
+
+    def learn(
+        self: SelfCEM,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "CEM",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCEM:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    learn.__doc__ = PopulationAlgorithm.learn.__doc__
+
+
+def extra_noise_schedule_fn(iteration: int, config: CEMConfig) -> float:
+    """Z_t of noisy CEM for ``config`` at ``iteration`` (core's schedule; raises on a bad schedule)."""
+    return extra_noise_schedule(iteration, config.extra_noise, config.extra_noise_decay, config.extra_noise_schedule)

@@ -1,0 +1,181 @@
+"""Least-squares random search (LSRS) as a Stable-Baselines3 algorithm."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule
+
+from pg_ext.core.population import PopulationResult
+from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
+
+from ._population_glue import PopulationAlgorithm
+from .policies import SearchPolicy
+
+SelfLSRS = TypeVar("SelfLSRS", bound="LSRS")
+
+
+class LSRS(PopulationAlgorithm):
+    """
+    Least-squares random search: the chapter's section 8.2, the gradient of (8.6), with the
+    refinements of Augmented Random Search (Mania, Guy & Recht 2018, https://arxiv.org/abs/1803.07055).
+
+    Each iteration rolls out theta perturbed along ``n_directions`` Gaussian directions
+    (antithetic pairs theta +/- sigma delta by default) and steps along the gradient
+    estimated from the returns: ARS's update (top ``n_top`` directions, divided by the
+    std of their returns) or the least-squares solution of (8.6). ``directions="coordinate"``
+    gives the chapter's central finite differences instead. The math is
+    :class:`pg_ext.core.searchers.LSRSSearcher`'s; this class runs its populations on
+    SB3 envs (see :mod:`pg_ext.sb3._population_glue` for which evaluation path is used
+    when) and speaks SB3: callbacks, logger, ``save``/``load``.
+
+    With ``LinearPolicy`` and ``normalize_observations=False``, theta is the gain matrix
+    ``W.ravel()`` of u = W x.
+
+    :param policy: the policy: ``"LinearPolicy"``, ``"MlpPolicy"`` or a
+        :class:`pg_ext.sb3.policies.SearchPolicy` subclass
+    :param env: the env to learn on: a VecEnv, a gymnasium env, or a pg_ext task id
+        (``"lqr/dean"``) or gymnasium id, built in this process (and in each worker when
+        ``n_workers > 1``)
+    :param n_directions: perturbation directions per iteration (ARS's ``n_delta``); the
+        population is ``2 n_directions`` with antithetic pairs
+    :param n_top: directions kept for the update, the best by max(J+, J-) (ARS's ``b``);
+        None keeps all
+    :param noise_std: perturbation scale sigma (ARS's ``delta_std``), a float or a
+        schedule of the progress remaining (1 -> 0)
+    :param step_size: step size alpha (ARS's ``learning_rate``), a float or a schedule
+    :param antithetic: evaluate theta +/- sigma delta; False is one-sided (8.6) with
+        J(theta) rolled out too (needs ``update="least_squares"``)
+    :param directions: ``"gaussian"`` or ``"coordinate"`` (central differences along each
+        parameter, 2 p candidates; ``n_directions`` is then ignored)
+    :param update: ``"ars"`` (theta += alpha / (b sigma_R) sum (J+ - J-) delta) or
+        ``"least_squares"`` (theta += alpha g, g solving (8.6))
+    :param scale_by_return_std: divide the step by the std of the returns used (ARS)
+    :param common_random_numbers: roll theta + xi and theta - xi out under the same env
+        seed (seeded paths only; a VecEnv cannot be seeded per episode)
+    :param episodes_per_candidate: episodes averaged per candidate (ARS's ``n_eval_episodes``)
+    :param normalize_observations: ARS V2's state normalisation: the policy sees
+        (x - mu) / sigma with the statistics of all states seen before the iteration;
+        they are part of the policy and saved with it
+    :param reward_offset: added to every reward in the search objective (ARS's
+        ``alive_bonus_offset``, e.g. -1 on Hopper); logged episode returns stay raw
+    :param n_workers: 0 or 1: evaluate in this process; > 1: in that many worker
+        processes (:class:`pg_ext.core.population.ProcessPoolEvaluator`), which need
+        ``env`` given as an id or ``worker_env``
+    :param envs_per_worker: envs each worker steps together
+    :param worker_env: what the workers build their envs from: a task id, gymnasium id or
+        picklable factory (default: ``env`` when it is an id)
+    :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
+        seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``
+    :param zero_policy: start from theta = 0 (ARS) instead of the policy's initial weights
+    :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``activation_fn``,
+        ``bias``, ``squash_output``)
+    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``
+    :param tensorboard_log: directory for TensorBoard logs (None: none)
+    :param seed: seed of the search (directions and env seeds) and of the envs
+    :param verbose: 0 none, 1 training information, 2 debug
+    :param device: must be the CPU (populations are evaluated there); kept for SB3's signature
+    :param _init_setup_model: whether to build the policy and searcher now
+    """
+
+    def __init__(
+        self,
+        policy: str | type[SearchPolicy],
+        env: GymEnv | str | None,
+        n_directions: int = 8,
+        n_top: int | None = None,
+        noise_std: float | Schedule = 0.03,
+        step_size: float | Schedule = 0.02,
+        antithetic: bool = True,
+        directions: str = "gaussian",
+        update: str = "ars",
+        scale_by_return_std: bool = True,
+        common_random_numbers: bool = False,
+        episodes_per_candidate: int = 1,
+        normalize_observations: bool = True,
+        reward_offset: float = 0.0,
+        n_workers: int = 1,
+        envs_per_worker: int = 4,
+        worker_env: str | Callable[[], gym.Env] | None = None,
+        evaluation: str = "auto",
+        zero_policy: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy, env, learning_rate=step_size, episodes_per_candidate=episodes_per_candidate,
+            normalize_observations=normalize_observations, reward_offset=reward_offset, n_workers=n_workers,
+            envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation, zero_policy=zero_policy,
+            policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+            seed=seed, verbose=verbose, device=device,
+        )
+        self.n_directions = n_directions
+        self.n_top = n_top
+        self.noise_std = noise_std
+        self.step_size = step_size
+        self.antithetic = antithetic
+        self.directions = directions
+        self.update = update
+        self.scale_by_return_std = scale_by_return_std
+        self.common_random_numbers = common_random_numbers
+        self._config(1.0)  # invalid hyperparameters fail here, not at the first learn()
+        if _init_setup_model:
+            self._setup_model()
+
+    def _config(self, progress_remaining: float) -> LSRSConfig:
+        return LSRSConfig(
+            n_directions=self.n_directions,
+            noise_std=FloatSchedule(self.noise_std)(progress_remaining),
+            step_size=FloatSchedule(self.step_size)(progress_remaining),
+            n_top=self.n_top,
+            antithetic=self.antithetic,
+            directions=self.directions,
+            update=self.update,
+            scale_by_return_std=self.scale_by_return_std,
+            normalize_observations=self.normalize_observations,
+            common_random_numbers=self.common_random_numbers,
+            episodes_per_candidate=self.episodes_per_candidate,
+            reward_offset=self.reward_offset,
+        )
+
+    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> LSRSSearcher:
+        return LSRSSearcher(theta, obs_dim, self._config(1.0), seed=seed)
+
+    def _solution(self) -> np.ndarray:
+        return self._searcher.theta
+
+    def _set_solution(self, theta: np.ndarray) -> None:
+        self._searcher.theta = np.asarray(theta, dtype=np.float64).copy()
+
+    def _before_ask(self) -> None:
+        # the hyperparameters (schedules evaluated now) are the attributes': changes after load() apply
+        self._searcher.config = self._config(self._current_progress_remaining)
+
+    def _record(self, info: dict[str, float], result: PopulationResult) -> None:
+        cfg = self._searcher.config
+        self.logger.record("train/noise_std", cfg.noise_std)
+        self.logger.record("train/learning_rate", cfg.step_size)
+        for key in ("step_norm", "theta_norm", "return_mean", "return_max"):
+            self.logger.record(f"train/{key}", info[key])
+
+    def learn(
+        self: SelfLSRS,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "LSRS",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfLSRS:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    learn.__doc__ = PopulationAlgorithm.learn.__doc__
