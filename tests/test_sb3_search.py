@@ -201,10 +201,10 @@ def test_env_given_as_a_task_id_or_gymnasium_id_and_set_env():
 
 def test_cem_common_random_numbers_share_the_env_seeds_across_candidates():
     model = CEM("LinearPolicy", "lqr/dean", population_size=3, common_random_numbers=True, seed=0)
-    population, seeds = model.searcher.ask()
-    shared = model._episode_seeds(seeds)
-    assert shared.shape == seeds.shape and (shared == seeds[0]).all()
-    assert CEM("LinearPolicy", "lqr/dean", seed=0)._episode_seeds(seeds) is seeds
+    _, seeds = model.searcher.ask()
+    assert seeds.shape == (3, 1) and (seeds == seeds[0]).all()
+    _, independent = CEM("LinearPolicy", "lqr/dean", population_size=3, seed=0).searcher.ask()
+    assert len(np.unique(independent)) == 3
 
 
 def test_schedules_of_progress_remaining_drive_noise_std_and_step_size():

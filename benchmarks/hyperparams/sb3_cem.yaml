@@ -3,7 +3,7 @@
 algorithm: sb3/CEM
 default:
   policy: LinearPolicy
-  n_envs: 1
+  n_envs: 8  # the pool the population is evaluated on (one process)
   population_size: 16
   elite: 0.25
   init_std: 0.1

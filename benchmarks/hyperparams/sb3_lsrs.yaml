@@ -4,7 +4,7 @@
 algorithm: sb3/LSRS
 default:
   policy: LinearPolicy
-  n_envs: 1
+  n_envs: 8  # the pool the population is evaluated on (one process)
   n_directions: 8
   n_top: 4
   step_size: 0.02

@@ -242,6 +242,7 @@ class CEMConfig:
     extra_noise_decay: float = 0.0
     extra_noise_schedule: str = "linear"
     normalize_observations: bool = True
+    common_random_numbers: bool = False
     episodes_per_candidate: int = 1
     reward_offset: float = 0.0
 
@@ -267,7 +268,9 @@ class CEMSearcher:
     J(theta^k), the chapter's rule (so theta^k itself is rolled out too, as candidate 0),
     and std stays at ``init_std``. With a fraction, the new mean and diagonal std are
     those of the elite fraction, plus the noisy-CEM extra variance Z_t
-    (``extra_noise``, decaying per ``extra_noise_schedule``).
+    (``extra_noise``, decaying per ``extra_noise_schedule``). With
+    ``common_random_numbers`` every candidate of a population is rolled out under the same
+    env seeds, so the ranking compares policies, not noise draws.
     """
 
     def __init__(self, mean: np.ndarray, obs_dim: int, config: CEMConfig, seed: int = 0):
@@ -290,7 +293,10 @@ class CEMSearcher:
         candidates = ([Candidate(None, 0.0)] if self.uses_improvement_rule else []) + samples
         population = Population(self.mean.copy(), self.std.copy(), self.seed, candidates)
         self._asked = population
-        return population, episode_seeds(self.seed, self.iteration, len(candidates), self.config.episodes_per_candidate)
+        seeds = episode_seeds(self.seed, self.iteration, len(candidates), self.config.episodes_per_candidate)
+        if self.config.common_random_numbers:
+            seeds[:] = seeds[0]
+        return population, seeds
 
     def normalizer(self) -> Normalizer | None:
         return self.obs_norm.normalizer()

@@ -376,10 +376,6 @@ class PopulationAlgorithm(BaseAlgorithm):
         """Move the search to ``theta`` (after ``set_parameters``)."""
         raise NotImplementedError
 
-    def _episode_seeds(self, seeds: np.ndarray) -> np.ndarray:
-        """The env seeds the population is evaluated under (default: the searcher's)."""
-        return seeds
-
     def _before_ask(self) -> None:
         """Refresh scheduled hyperparameters (a function of ``_current_progress_remaining``)."""
 
@@ -516,7 +512,6 @@ class PopulationAlgorithm(BaseAlgorithm):
         """One population: ask, evaluate (calling the callback), tell. False: a callback asked to stop."""
         self._before_ask()
         population, seeds = self._searcher.ask()
-        seeds = self._episode_seeds(seeds)
         normalizer = self._searcher.normalizer()
         episodes = self.episodes_per_candidate
         callback.on_rollout_start()

@@ -131,6 +131,7 @@ class CEM(PopulationAlgorithm):
             extra_noise_decay=self.extra_noise_decay,
             extra_noise_schedule=self.extra_noise_schedule,
             normalize_observations=self.normalize_observations,
+            common_random_numbers=self.common_random_numbers,
             episodes_per_candidate=self.episodes_per_candidate,
             reward_offset=self.reward_offset,
         )
@@ -143,12 +144,6 @@ class CEM(PopulationAlgorithm):
 
     def _set_solution(self, theta: np.ndarray) -> None:
         self._searcher.mean = np.asarray(theta, dtype=np.float64).copy()
-
-    def _episode_seeds(self, seeds: np.ndarray) -> np.ndarray:
-        if not self.common_random_numbers:
-            return seeds
-        # every candidate gets candidate 0's seed for each of its episodes
-        return np.repeat(seeds[:1], seeds.shape[0], axis=0)
 
     def _before_ask(self) -> None:
         # the hyperparameters are the attributes': changes after load() apply
