@@ -1,0 +1,194 @@
+"""Q-plus-V advantage actor-critic, (8.13)-(8.18), on Stable-Baselines3: :class:`QVAC`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from pg_ext.core.critics import CRITIC_KINDS, advantage, consistency_penalty, make_q_critic, make_v_critic, \
+    q_td_loss, v_td_loss
+from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
+
+from .ac_policies import ActorPolicy
+from .pg import EpisodicOnPolicyAlgorithm
+
+__all__ = ["QVAC"]
+
+
+class QVAC(EpisodicOnPolicyAlgorithm):
+    """Actor-critic with separately fitted q and v critics and the advantage a = q - v (chapter 8.5, 8.5.1).
+
+    Each update follows the chapter's actor-critic loop:
+
+    1. sample whole episodes with the current policy u_theta (see :mod:`pg_ext.sb3.pg`;
+       ``n_steps`` per env, the episodes in progress run to their end);
+    2. fit the critics to them, warm-started from the previous update, with
+       ``n_critic_epochs`` passes of minibatch SGD (Adam) on
+
+       - (8.14) for q: (q(x_k, u_k) - r_k - gamma q(x_{k+1}, u_{k+1}))^2, the next action
+         u_{k+1} taken from the batch (:func:`pg_ext.core.critics.q_td_loss`);
+       - (8.16) for v: (v(x_k) - r_k - gamma v(x_{k+1}))^2 (:func:`pg_ext.core.critics.v_td_loss`);
+       - optionally ``consistency_coef`` times (v(x) - (1/M) sum_j q(x, u_j))^2 with
+         u_j ~ u_theta(. | x), M = ``n_consistency_samples``: the (8.15) constraint that
+         makes E_u[a(x, u)] = 0 (8.18) when the fits are not solved to completion
+         (:func:`pg_ext.core.critics.consistency_penalty`);
+
+       both bootstrap through the time limit (and the rollout's end) and not through a
+       termination; a segment's last next action is sampled from the policy;
+    3. step the actor along (8.17), (1/n) sum_i sum_k a(x_k^i, u_k^i) grad log u_theta(u_k^i | x_k^i)
+       with a = q - v (:func:`pg_ext.core.critics.advantage`, after the fit), summed per
+       segment by :func:`pg_ext.core.score.weighted_trajectory_scores` and averaged over the
+       rollout's n segments. Steps are weighted alike (no gamma^k state discount).
+
+    Discrete actions enter the critics one-hot. QVAC owns its critics ``q_critic`` and
+    ``v_critic`` and their optimizers ``q_optimizer`` and ``v_optimizer``; all four are
+    saved and loaded with the model.
+
+    :param policy: ``"MlpPolicy"``, ``"LinearPolicy"`` or an
+        :class:`~pg_ext.sb3.ac_policies.ActorPolicy` class
+    :param env: the environment: a VecEnv, a gym env, a gymnasium id or a pg_ext task id
+    :param learning_rate: the actor's learning rate (Adam by default), or a schedule
+    :param n_steps: VecEnv steps per update after which no new episode is counted; the
+        episodes in progress run to their end
+    :param gamma: discount factor of the TD targets
+    :param critic: parameterisation of both critics: ``"mlp"``, ``"linear"`` (phi^T [1; x; u])
+        or ``"quadratic"`` ([1 x u] Phi [1 x u]^T, exact for LQR)
+    :param critic_learning_rate: the critics' Adam learning rate
+    :param n_critic_epochs: SGD passes over the rollout's transitions per update
+    :param critic_batch_size: minibatch size of the critics' SGD
+    :param consistency_coef: weight of the consistency penalty (0: off)
+    :param n_consistency_samples: actions M sampled per state for the penalty
+    :param critic_kwargs: passed to :func:`pg_ext.core.critics.make_q_critic` and
+        ``make_v_critic`` (``hidden_sizes``, ``activation``); by default the ``qf``/``vf``
+        entry of a dict ``net_arch``, else [64, 64]
+    :param ent_coef: weight of the policy's entropy added to the ascent direction
+    :param max_grad_norm: clip the actor's gradient to this norm (None: no clipping)
+    :param stats_window_size: episodes averaged in ``rollout/ep_rew_mean``
+    :param tensorboard_log: the tensorboard log directory (None: no tensorboard)
+    :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``,
+        ``log_std_init``, ``ortho_init``, ``optimizer_class``, ``optimizer_kwargs``)
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: seed of the initialisation and of the algorithm's generator
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction
+    """
+
+    def __init__(
+        self,
+        policy: str | type[ActorPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 200,
+        gamma: float = 0.99,
+        critic: str = "mlp",
+        critic_learning_rate: float = 1e-3,
+        n_critic_epochs: int = 10,
+        critic_batch_size: int = 256,
+        consistency_coef: float = 0.0,
+        n_consistency_samples: int = 8,
+        critic_kwargs: dict[str, Any] | None = None,
+        ent_coef: float = 0.0,
+        max_grad_norm: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if critic not in CRITIC_KINDS:
+            raise ValueError(f"QVAC: unknown critic {critic!r}; known: {CRITIC_KINDS}")
+        if consistency_coef < 0 or int(n_consistency_samples) < 1:
+            raise ValueError(f"QVAC: consistency_coef must be >= 0 and n_consistency_samples >= 1; got "
+                             f"{consistency_coef} and {n_consistency_samples}")
+        super().__init__(
+            policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
+            max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs, critic_batch_size=critic_batch_size,
+            stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs,
+            verbose=verbose, seed=seed, device=device,
+        )
+        self.critic = critic
+        self.critic_learning_rate = critic_learning_rate
+        self.consistency_coef = float(consistency_coef)
+        self.n_consistency_samples = int(n_consistency_samples)
+        self.critic_kwargs = dict(critic_kwargs or {})
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_critics(self) -> None:
+        kw = {"hidden_sizes": self._critic_hidden_sizes([64, 64]), **self.critic_kwargs}
+        obs_dim, act_dim = self.policy.obs_dim, self.policy.critic_action_dim
+        self.q_critic = make_q_critic(self.critic, obs_dim, act_dim, **kw).to(self.device)
+        self.v_critic = make_v_critic(self.critic, obs_dim, **kw).to(self.device)
+        self.q_optimizer = th.optim.Adam(self.q_critic.parameters(), lr=self.critic_learning_rate)
+        self.v_optimizer = th.optim.Adam(self.v_critic.parameters(), lr=self.critic_learning_rate)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return state_dicts + ["q_critic", "v_critic", "q_optimizer", "v_optimizer"], variables
+
+    # ---- the update ----------------------------------------------------------------------
+
+    def _fit_critics(self) -> dict[str, float]:
+        """Warm-started SGD on (8.14) + (8.16) (+ the consistency penalty) over the rollout."""
+        tr = self._transitions(counted_only=False, next_actions=True)
+        enc = self.policy.encode_actions
+        u, u_next = enc(tr["actions"]), enc(tr["next_actions"])
+
+        def step(idx: th.Tensor) -> dict[str, th.Tensor]:
+            obs = tr["obs"][idx]
+            q_loss = q_td_loss(self.q_critic, obs, u[idx], tr["rewards"][idx], tr["next_obs"][idx], u_next[idx],
+                               tr["terminated"][idx], self.gamma)
+            v_loss = v_td_loss(self.v_critic, obs, tr["rewards"][idx], tr["next_obs"][idx], tr["terminated"][idx],
+                               self.gamma)
+            loss = q_loss + v_loss
+            out = {"q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
+            if self.consistency_coef > 0:
+                sampled = enc(self.policy.sample(obs, self.rng.generator, n_samples=self.n_consistency_samples))
+                penalty = consistency_penalty(self.q_critic, self.v_critic, obs, sampled)
+                loss = loss + self.consistency_coef * penalty
+                out["consistency"] = penalty.detach()
+            self.q_optimizer.zero_grad()
+            self.v_optimizer.zero_grad()
+            loss.backward()
+            self.q_optimizer.step()
+            self.v_optimizer.step()
+            return out
+
+        return self._sgd_epochs(len(tr["rewards"]), step)
+
+    def advantage_weights(self) -> dict[str, th.Tensor]:
+        """The rollout's segments, padded (see :meth:`EpisodeBuffer.padded`), with ``advantage``
+        (n, T): a = q - v (8.17, 8.18) from the critics as they stand, zero on padding."""
+        p = self.rollout_buffer.padded(counted_only=False)
+        with th.no_grad():
+            a = advantage(self.q_critic, self.v_critic, p["obs"], self.policy.encode_actions(p["actions"]))
+        p["advantage"] = a * p["mask"]
+        return p
+
+    def actor_gradient(self, p: dict[str, th.Tensor]) -> tuple[th.Tensor, ParamLayout]:
+        """The estimate of grad J (8.17) on the padded segments ``p`` of :meth:`advantage_weights`:
+        the mean over segments of sum_k a_k grad log u_theta(u_k | x_k)."""
+        params = policy_parameters(self.policy)
+        scores = weighted_trajectory_scores(make_log_prob_fn(self.policy), params, p["obs"], p["actions"],
+                                            p["advantage"])
+        return scores.mean(0), ParamLayout.of(params)
+
+    def train(self) -> None:
+        """One update: fit q and v (8.14, 8.16), then one actor step along (8.17)."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        info = self._fit_critics()
+        p = self.advantage_weights()
+        grad_J, layout = self.actor_gradient(p)
+        real = p["mask"] > 0
+        info.update(self._ascent_step(grad_J, layout, p["obs"][real]))
+        a = p["advantage"][real]
+        info.update(advantage_mean=float(a.mean()), advantage_std=float(a.std()) if a.numel() > 1 else 0.0,
+                    n_episodes=self.rollout_buffer.n_episodes, batch_steps=int(real.sum()))
+        self._n_updates += 1
+        info["n_updates"] = self._n_updates
+        self._record(info)

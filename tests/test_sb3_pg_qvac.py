@@ -1,0 +1,513 @@
+"""pg_ext.sb3.PG and pg_ext.sb3.QVAC as SB3 algorithms: runs, rollouts, save/load, determinism,
+callbacks, logging, the glue adding no math, bad input, learning.
+
+Modeled on SB3's tests/test_run.py and tests/test_save_load.py, with tiny budgets.
+"""
+
+import copy
+import csv
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    EvalCallback,
+    StopTrainingOnRewardThreshold,
+)
+from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from pg_ext.core.critics import advantage
+from pg_ext.core.score import TrajectoryBatch, make_log_prob_fn, policy_gradient, policy_parameters, \
+    weighted_trajectory_scores
+from pg_ext.envs import make_vec_env
+from pg_ext.sb3.ac_policies import LinearActorPolicy
+from pg_ext.sb3.pg import PG
+from pg_ext.sb3.qvac import QVAC
+
+torch.set_num_threads(1)
+
+PENDULUM, CARTPOLE = "classic/Pendulum-v1", "classic/CartPole-v1"
+TINY = dict(n_steps=40, n_critic_epochs=2, critic_batch_size=64)
+
+
+def _env(task=PENDULUM, n_envs=2, seed=0):
+    return make_vec_env(task, n_envs, seed=seed)
+
+
+def _flat(model):
+    return torch.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).clone()
+
+
+def _state_equal(a, b):
+    """Nested state dicts (tensors, lists, dicts, numbers) are exactly equal."""
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.shape == b.shape and torch.equal(a.cpu(), b.cpu())
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_state_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_state_equal(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+class CountingCallback(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.steps = 0
+        self.rollouts = 0
+
+    def _on_rollout_start(self) -> None:
+        self.rollouts += 1
+
+    def _on_step(self) -> bool:
+        self.steps += 1
+        return True
+
+
+# --------------------------------------------------------------------------- runs
+
+
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+@pytest.mark.parametrize("baseline", ["none", "mean", "optimal", "value"])
+def test_pg_runs(task, baseline):
+    model = PG("MlpPolicy", _env(task), baseline=baseline, seed=0, **TINY)
+    model.learn(200)
+    assert model.num_timesteps >= 200
+    assert np.isfinite(_flat(model).numpy()).all()
+    assert model.rollout_buffer.n_episodes >= 2
+
+
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_pg_trajectory_returns(task):
+    model = PG("MlpPolicy", _env(task), baseline="optimal", returns="trajectory", seed=0, **TINY)
+    model.learn(200)
+    assert np.isfinite(_flat(model).numpy()).all()
+
+
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+@pytest.mark.parametrize("critic", ["mlp", "linear", "quadratic"])
+def test_qvac_runs(task, critic):
+    model = QVAC("MlpPolicy", _env(task), critic=critic, consistency_coef=0.5, seed=0, **TINY)
+    model.learn(200)
+    assert model.num_timesteps >= 200
+    assert model.q_critic.kind == model.v_critic.kind == critic
+    for m in (model.policy, model.q_critic, model.v_critic):
+        assert all(torch.isfinite(p).all() for p in m.parameters())
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_entropy_bonus_and_clipping(cls, task):
+    model = cls("MlpPolicy", _env(task), ent_coef=0.01, max_grad_norm=0.5, seed=0, **TINY)
+    model.learn(200)
+    assert np.isfinite(_flat(model).numpy()).all()
+
+
+def test_linear_policy_on_lqr():
+    model = PG("LinearPolicy", _env("lqr/dean", 2), baseline="mean", **TINY, seed=0)
+    assert isinstance(model.policy, LinearActorPolicy)
+    names = [n for n, _ in model.policy.named_parameters()]
+    assert names == ["log_std", "mean_net.0.weight"]  # u ~ N(K x, sigma^2): no bias
+    assert model.policy.mean_net[0].weight.shape == (3, 3)
+    assert torch.count_nonzero(model.policy.mean_net[0].weight) == 0
+    model.learn(300)
+    assert np.isfinite(_flat(model).numpy()).all()
+    QVAC("LinearPolicy", _env("lqr/dean", 2), critic="quadratic", **TINY, seed=0).learn(200)
+    assert PG("LinearPolicy", "lqr/dean", **TINY).n_envs == 1  # a task id as the env
+
+
+def test_policy_kwargs_like_sb3():
+    kw = dict(net_arch=dict(pi=[32], vf=[16]), activation_fn=torch.nn.ReLU, log_std_init=-1.0)
+    model = QVAC("MlpPolicy", _env(), policy_kwargs=kw, seed=0, **TINY)
+    linears = [m for m in model.policy.mean_net if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [32, 1]
+    assert any(isinstance(m, torch.nn.ReLU) for m in model.policy.mean_net)
+    assert torch.allclose(model.policy.log_std, torch.full((1,), -1.0))
+    assert [m.out_features for m in model.q_critic.net if isinstance(m, torch.nn.Linear)] == [16, 1]
+    assert [m.out_features for m in model.v_critic.net if isinstance(m, torch.nn.Linear)] == [16, 1]
+    pg = PG("MlpPolicy", _env(), baseline="value", policy_kwargs=dict(net_arch=[8, 8]), seed=0, **TINY)
+    assert [m.out_features for m in pg.policy.mean_net if isinstance(m, torch.nn.Linear)] == [8, 8, 1]
+
+
+def test_rollouts_are_whole_episodes():
+    env = _env(CARTPOLE, 3)
+    model = PG("MlpPolicy", env, baseline="mean", seed=0, n_steps=30)
+    model.learn(1)
+    buf = model.rollout_buffer
+    counted = buf.select(True)
+    assert counted and all(s.complete for s in counted)
+    # every env's counted episodes cover its first 30 steps at least
+    for i in range(3):
+        assert sum(len(s) for s in counted if s.env_index == i) >= 30
+    batch = buf.trajectory_batch()
+    assert batch.n == len(counted)
+    assert torch.equal(batch.mask.sum(1).long(), torch.tensor([len(s) for s in counted]))
+    # the Monitor's episode lengths are the completed episodes' lengths
+    lengths = sorted(len(s) for s in buf.segments if s.complete)
+    assert sorted(int(e["l"]) for e in model.ep_info_buffer) == lengths
+    assert model.num_timesteps == 3 * max(sum(len(s) for s in buf.segments if s.env_index == i) for i in range(3))
+
+
+# --------------------------------------------------------------------------- predict
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_predict_single_and_batched(cls, task):
+    env = _env(task)
+    model = cls("MlpPolicy", env, seed=0, **TINY)
+    obs = env.reset()
+    batched, _ = model.predict(obs, deterministic=True)
+    single, _ = model.predict(obs[0], deterministic=True)
+    assert batched.shape == (2, *env.action_space.shape)
+    assert single.shape == env.action_space.shape
+    np.testing.assert_allclose(batched[0], single, rtol=1e-5, atol=1e-6)
+    assert env.action_space.contains(single.astype(env.action_space.dtype))
+    stochastic, _ = model.predict(obs, deterministic=False)
+    assert stochastic.shape == batched.shape
+
+
+# --------------------------------------------------------------------------- save / load
+
+
+def _check_same(a, b, env):
+    obs = env.reset()
+    for name in a.get_parameters():
+        assert _state_equal(a.get_parameters()[name], b.get_parameters()[name]), name
+    np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize("cls,kwargs", [(PG, dict(baseline="value")), (PG, dict(baseline="optimal")),
+                                        (QVAC, dict(consistency_coef=0.1))])
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_save_load(tmp_path, cls, kwargs, task):
+    model = cls("MlpPolicy", _env(task), seed=0, **kwargs, **TINY)
+    model.learn(150)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    loaded = cls.load(path, env=_env(task, seed=5))
+    _check_same(model, loaded, _env(task))
+    assert loaded.get_env() is not None and loaded.num_timesteps == model.num_timesteps
+    for k, v in kwargs.items():
+        assert getattr(loaded, k) == v
+    if cls is QVAC or kwargs.get("baseline") == "value":
+        for name in ["v_critic", "v_optimizer"] + (["q_critic", "q_optimizer"] if cls is QVAC else []):
+            assert _state_equal(getattr(model, name).state_dict(), getattr(loaded, name).state_dict()), name
+    assert _state_equal(model.policy.optimizer.state_dict(), loaded.policy.optimizer.state_dict())
+    before = _flat(loaded)
+    n = loaded.num_timesteps
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps >= n + 100
+    assert not torch.equal(before, _flat(loaded))
+    # without an env: predictions only
+    bare = cls.load(path)
+    assert bare.get_env() is None
+    _check_same(model, bare, _env(task))
+
+
+@pytest.mark.parametrize("cls,kwargs", [(PG, dict(baseline="value")), (PG, dict(baseline="optimal")),
+                                        (QVAC, dict(consistency_coef=0.1))])
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_continued_training_equals_uninterrupted(tmp_path, cls, kwargs, task):
+    def fresh():
+        return cls("MlpPolicy", _env(task, 2, seed=3), seed=7, **kwargs, **TINY)
+
+    first = fresh()
+    first.learn(1)  # exactly one update
+    n1 = first.num_timesteps
+    first.save(tmp_path / "half.zip")
+    straight = fresh()
+    straight.learn(n1 + 1)  # the same update, then a second one, in one call
+    assert first._n_updates == 1 and straight._n_updates == 2
+    resumed = cls.load(tmp_path / "half.zip", env=_env(task, 2, seed=3))
+    resumed.learn(1, reset_num_timesteps=False)
+    assert resumed._n_updates == 2 and resumed.num_timesteps == straight.num_timesteps
+    for name, state in straight.get_parameters().items():
+        assert _state_equal(state, resumed.get_parameters()[name]), name
+    obs = _env(task).reset()
+    np.testing.assert_array_equal(straight.predict(obs, deterministic=True)[0],
+                                  resumed.predict(obs, deterministic=True)[0])
+
+
+def test_get_set_parameters_and_env():
+    a = QVAC("MlpPolicy", _env(CARTPOLE), seed=0, **TINY)
+    a.learn(100)
+    b = QVAC("MlpPolicy", _env(CARTPOLE), seed=1, **TINY)
+    params = a.get_parameters()
+    assert {"policy", "policy.optimizer", "q_critic", "v_critic", "q_optimizer", "v_optimizer", "rng"} <= set(params)
+    b.set_parameters(params)
+    _check_same(a, b, _env(CARTPOLE))
+    b.set_parameters({"policy": a.policy.state_dict()}, exact_match=False)
+    new_env = _env(CARTPOLE, seed=4)
+    b.set_env(new_env)
+    assert b.get_env() is new_env
+    b.learn(100)
+    with pytest.raises(ValueError):
+        b.set_env(_env(PENDULUM))  # other spaces
+    # load() takes any number of envs
+    a.save(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"qvac_{os.getpid()}.zip"))
+    c = QVAC.load(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"qvac_{os.getpid()}.zip"), env=_env(CARTPOLE, 3))
+    assert c.n_envs == 3
+    c.learn(100)
+
+
+# --------------------------------------------------------------------------- callbacks, logging, VecNormalize
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+def test_counting_callback_one_on_step_per_vecenv_step(cls):
+    cb = CountingCallback()
+    model = cls("MlpPolicy", _env(CARTPOLE, 2), seed=0, **TINY)
+    model.learn(300, callback=cb)
+    assert cb.steps * 2 == model.num_timesteps
+    assert cb.rollouts == model._n_updates
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+def test_eval_callback_stops_training(tmp_path, cls):
+    stop = StopTrainingOnRewardThreshold(reward_threshold=-1e9, verbose=0)
+    eval_cb = EvalCallback(_env(PENDULUM, 1, seed=9), callback_on_new_best=stop, eval_freq=30, n_eval_episodes=1,
+                           verbose=0)
+    ckpt = CheckpointCallback(save_freq=20, save_path=str(tmp_path / "ckpt"), name_prefix="m")
+    model = cls("MlpPolicy", _env(PENDULUM, 2), seed=0, **TINY)
+    model.learn(10_000, callback=CallbackList([ckpt, eval_cb]))
+    assert model.num_timesteps == 60  # stopped at the first evaluation, step 30 of 2 envs
+    assert eval_cb.best_mean_reward > -1e9
+    saved = sorted(os.listdir(tmp_path / "ckpt"))
+    assert saved and cls.load(tmp_path / "ckpt" / saved[0]).policy is not None
+
+
+@pytest.mark.parametrize("cls,kwargs,keys", [
+    (PG, dict(baseline="value"), ["train/policy_grad_norm", "train/baseline", "train/value_loss", "train/entropy",
+                                  "train/std", "train/learning_rate"]),
+    (QVAC, dict(consistency_coef=0.1), ["train/policy_grad_norm", "train/q_loss", "train/v_loss",
+                                        "train/consistency", "train/advantage_mean", "train/entropy", "train/std"]),
+])
+@pytest.mark.filterwarnings("ignore:rich is experimental")
+def test_logging(tmp_path, cls, kwargs, keys):
+    model = cls("MlpPolicy", _env(PENDULUM, 2), seed=0, **kwargs, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(600, log_interval=1, progress_bar=True, tb_log_name="run")
+    with open(tmp_path / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows
+    for key in keys + ["rollout/ep_rew_mean", "time/total_timesteps"]:
+        assert key in rows[-1] and rows[-1][key] != "", key
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+def test_vec_normalize(tmp_path, cls):
+    env = VecNormalize(_env(PENDULUM, 2), gamma=0.99)
+    model = cls("MlpPolicy", env, seed=0, **TINY)
+    model.learn(300)
+    assert model.get_vec_normalize_env() is env
+    assert env.obs_rms.count > 300
+    model.save(tmp_path / "m.zip")
+    env.save(str(tmp_path / "vn.pkl"))
+    venv = VecNormalize.load(str(tmp_path / "vn.pkl"), _env(PENDULUM, 2))
+    loaded = cls.load(tmp_path / "m.zip", env=venv)
+    loaded.learn(100, reset_num_timesteps=False)
+
+
+# --------------------------------------------------------------------------- the glue adds no math
+
+
+def _manual_batch(buffer, values=None):
+    """The counted episodes padded by hand, straight from the stored segments."""
+    segs = [s for s in buffer.segments if s.counted]
+    T = max(len(s) for s in segs)
+    n, d, m = len(segs), segs[0].obs.shape[1], segs[0].actions.shape[1]
+    obs, act, rew, mask = np.zeros((n, T, d)), np.zeros((n, T, m)), np.zeros((n, T)), np.zeros((n, T))
+    for i, s in enumerate(segs):
+        L = len(s)
+        obs[i, :L], act[i, :L], rew[i, :L], mask[i, :L] = s.obs, s.actions, s.rewards, 1
+    return TrajectoryBatch(obs, act, rew, mask, values, dtype=torch.float32)
+
+
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+@pytest.mark.parametrize("baseline,returns", [("none", "reward_to_go"), ("mean", "trajectory"),
+                                              ("optimal", "trajectory"), ("optimal", "reward_to_go"),
+                                              ("value", "reward_to_go")])
+def test_pg_update_is_core_policy_gradient(task, baseline, returns):
+    lr = 0.01
+    model = PG("MlpPolicy", _env(task), baseline=baseline, returns=returns, learning_rate=lr, seed=0,
+               policy_kwargs=dict(optimizer_class=torch.optim.SGD), **TINY)
+    model.learn(200)  # warm the critic so the value baseline is not zero
+    model._setup_learn(0, None)
+    assert model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, model.n_steps)
+    values = None
+    if baseline == "value":
+        with torch.no_grad():
+            values = model.v_critic(_manual_batch(model.rollout_buffer).obs)
+    batch = _manual_batch(model.rollout_buffer, values)
+    expected = policy_gradient(make_log_prob_fn(model.policy), policy_parameters(model.policy), batch,
+                               baseline=baseline, form="whole" if returns == "trajectory" else "reward_to_go",
+                               gamma=model.gamma, state_discount=False)
+    before = _flat(model)
+    model.train()
+    torch.testing.assert_close(_flat(model) - before, lr * expected.grad, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_qvac_update_is_core_advantage_gradient(task):
+    lr = 0.01
+    model = QVAC("MlpPolicy", _env(task), learning_rate=lr, seed=0, consistency_coef=0.1,
+                 policy_kwargs=dict(optimizer_class=torch.optim.SGD), **TINY)
+    model.learn(200)
+    model._setup_learn(0, None)
+    assert model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, model.n_steps)
+    before_policy = copy.deepcopy(model.policy)
+    q_before = copy.deepcopy(model.q_critic.state_dict())
+    before = _flat(model)
+    model.train()
+    assert not _state_equal(q_before, model.q_critic.state_dict())  # the critics were fitted first
+    # (8.17) with the fitted critics, on every stored segment, by hand
+    segs = model.rollout_buffer.segments
+    T = max(len(s) for s in segs)
+    obs = torch.zeros(len(segs), T, segs[0].obs.shape[1])
+    act = torch.zeros(len(segs), T, segs[0].actions.shape[1])
+    mask = torch.zeros(len(segs), T)
+    for i, s in enumerate(segs):
+        obs[i, :len(s)], act[i, :len(s)], mask[i, :len(s)] = torch.as_tensor(s.obs), torch.as_tensor(s.actions), 1
+    u = act if task == PENDULUM else torch.nn.functional.one_hot(act[..., 0].long(), 2).float()
+    with torch.no_grad():
+        a = advantage(model.q_critic, model.v_critic, obs, u) * mask
+    g = weighted_trajectory_scores(make_log_prob_fn(before_policy), policy_parameters(before_policy), obs, act, a)
+    torch.testing.assert_close(_flat(model) - before, lr * g.mean(0), rtol=1e-4, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+class _SpaceEnv(gym.Env):
+    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def __init__(self, action_space):
+        self.action_space = action_space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, False, True, {}
+
+
+class _NaNRewardEnv(gym.Wrapper):
+    def __init__(self, env, at: int = 7):
+        super().__init__(env)
+        self.at, self.t = at, 0
+
+    def reset(self, **kw):
+        self.t = 0
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        self.t += 1
+        return obs, (float("nan") if self.t == self.at else r), term, trunc, info
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+@pytest.mark.parametrize("space,name", [(spaces.Dict({"a": spaces.Discrete(2)}), "Dict"),
+                                        (spaces.MultiBinary(3), "MultiBinary")])
+def test_unsupported_action_space(cls, space, name):
+    with pytest.raises(ValueError, match=rf"{cls.__name__}.*{name}"):
+        cls("MlpPolicy", DummyVecEnv([lambda: _SpaceEnv(space)]))
+
+
+@pytest.mark.parametrize("cls", [PG, QVAC])
+def test_nan_reward_names_the_step(cls):
+    env = sb3_make_vec_env("Pendulum-v1", n_envs=2, seed=0, wrapper_class=_NaNRewardEnv)
+    model = cls("MlpPolicy", env, seed=0, **TINY)
+    with pytest.raises(ValueError, match=r"non-finite reward nan from env 0 \(task Pendulum-v1.*step 7 of its episode"):
+        model.learn(200)
+
+
+def test_bad_hyperparameters():
+    with pytest.raises(ValueError, match="baseline"):
+        PG("MlpPolicy", _env(), baseline="median")
+    with pytest.raises(ValueError, match="reward_to_go"):
+        PG("MlpPolicy", _env(), baseline="value", returns="trajectory")
+    with pytest.raises(ValueError, match="critic"):
+        QVAC("MlpPolicy", _env(), critic="cubic")
+    with pytest.raises(ValueError, match="ActorPolicy"):
+        from pg_ext.sb3.policies import MlpPolicy as SearchMlp
+        PG(SearchMlp, _env())
+
+
+# --------------------------------------------------------------------------- learning
+
+
+@pytest.mark.slow
+def test_pg_solves_cartpole():
+    """PG (optimal baseline, reward-to-go) solves CartPole-v1: mean return >= 475 over 10
+    deterministic episodes of a fresh env, within 150k env steps (8 envs, n_steps 250,
+    Adam 1e-2). Training stops once an EvalCallback sees a 10-episode mean >= 490.
+    Measured (seeds 0-4): solved after 32k-52k env steps, 5-13 s wall."""
+    env = make_vec_env(CARTPOLE, 8, seed=0)
+    stop = StopTrainingOnRewardThreshold(reward_threshold=490, verbose=0)
+    eval_cb = EvalCallback(make_vec_env(CARTPOLE, 1, seed=100), callback_on_new_best=stop, eval_freq=1000,
+                           n_eval_episodes=10, deterministic=True, verbose=0)
+    model = PG("MlpPolicy", env, baseline="optimal", learning_rate=1e-2, n_steps=250, seed=0)
+    model.learn(150_000, callback=eval_cb)
+    mean, _ = evaluate_policy(model, make_vec_env(CARTPOLE, 1, seed=200), n_eval_episodes=10, deterministic=True)
+    assert mean >= 475, (mean, model.num_timesteps)
+
+
+def test_qvac_learns_lqr():
+    """QVAC with quadratic critics (exact for LQR) and the linear policy u ~ N(K x, sigma^2) on
+    lqr/dean: the exact return J(K) of the learned gain is better than -30 after 8000 env steps
+    (K = 0: -64.2; the Riccati optimum: -11.9). Measured (seeds 0-4): -19.7 to -24.4, 2-7 s."""
+    from pg_ext.envs import DEAN
+
+    model = QVAC("LinearPolicy", make_vec_env("lqr/dean", 4, seed=0), learning_rate=0.01, n_steps=100,
+                 critic="quadratic", critic_learning_rate=0.01, consistency_coef=1.0,
+                 policy_kwargs=dict(log_std_init=-1.0), seed=0)
+    model.learn(8000)
+    gain = model.policy.mean_net[0].weight.detach().double().numpy()
+    assert DEAN.exact_return(gain, 0.0) > -30.0
+
+
+@pytest.mark.slow
+def test_qvac_pendulum():
+    """QVAC (MLP critics, consistency penalty 1.0) on Pendulum-v1 with VecNormalize, 40k env steps
+    (4 envs, gamma 0.9, Adam 3e-3, log_std_init -1): mean over 10 deterministic episodes better
+    than -1500.
+
+    This is a no-divergence check, NOT a learning claim: in this budget QVAC stays in the range
+    of a random policy (about -1200). Measured at 40k steps: -981 (seed 0), -1409 (seed 1),
+    -1400 (seed 2), 25-41 s wall on a shared core; seed 0 at 100k / 300k steps: -1309 / -1293.
+    For scale, SB3's A2C with its defaults measured -1278 after 100k steps here. QVAC's learning
+    is shown on lqr/dean (test_qvac_learns_lqr) instead."""
+    env = VecNormalize(make_vec_env(PENDULUM, 4, seed=0), gamma=0.9)
+    model = QVAC("MlpPolicy", env, gamma=0.9, learning_rate=3e-3, consistency_coef=1.0,
+                 policy_kwargs=dict(log_std_init=-1.0), seed=0)
+    model.learn(40_000)
+    eval_env = VecNormalize(make_vec_env(PENDULUM, 1, seed=1000), training=False, norm_reward=False)
+    eval_env.obs_rms = env.obs_rms
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
+    assert mean > -1500, mean
+
+
+def test_example_script_runs_unchanged(tmp_path):
+    """examples/sb3_pg_qvac.py, written for PPO, with PG and QVAC swapped in (tiny budget)."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "examples", "sb3_pg_qvac.py")
+    spec = importlib.util.spec_from_file_location("sb3_pg_qvac_example", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    for cls in (PG, QVAC):
+        workdir = tmp_path / cls.__name__
+        workdir.mkdir()
+        assert np.isfinite(example.train_and_evaluate(cls, "CartPole-v1", 600, str(workdir)))
+        assert (workdir / "model.zip").exists() and (workdir / "vecnormalize.pkl").exists()
