@@ -49,6 +49,9 @@ _SB3_CLASSES = {
     "sb3/A2C": ("stable_baselines3", "A2C", {}),
     "sb3contrib/ARS": ("sb3_contrib", "ARS", {}),
     "sb3/LSRS": ("pg_ext.sb3", "LSRS", {}),
+    # ablation: ARS V2's per-iteration frozen state statistics replaced by SB3's VecNormalize,
+    # which updates its statistics at every step (what sb3-contrib ARS does)
+    "sb3/LSRS-vecnormalize": ("pg_ext.sb3", "LSRS", {"normalize_observations": False, "normalize": "obs"}),
     "sb3/CEM": ("pg_ext.sb3", "CEM", {}),
     "sb3/PG-none": ("pg_ext.sb3", "PG", {"baseline": "none"}),
     "sb3/PG-mean": ("pg_ext.sb3", "PG", {"baseline": "mean"}),
@@ -77,19 +80,19 @@ def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: Eval
 
     torch.set_num_threads(1)
     cls, fixed = _sb3_class(algorithm)
-    hp = hyperparameters(algorithm, task_id)
-    config = {**hp, **fixed}
+    hp = {**hyperparameters(algorithm, task_id), **fixed}
+    config = dict(hp)
     n_envs = int(hp.pop("n_envs", 1))
-    normalize = bool(hp.pop("normalize", False))
+    normalize = hp.pop("normalize", False)  # True: obs and reward; "obs": observations only
     policy = hp.pop("policy", "MlpPolicy")
     if "policy_kwargs" in hp:
         hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
     env = make_vec_env(task_id, n_envs=n_envs, seed=seed)
     eval_env = make_vec_env(task_id, n_envs=1, seed=seed + 10_000)
     if normalize:
-        env = VecNormalize(env, norm_obs=True, norm_reward=True)
+        env = VecNormalize(env, norm_obs=True, norm_reward=normalize != "obs")
         eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
-    model = cls(policy, env, seed=seed, verbose=0, **fixed, **hp)
+    model = cls(policy, env, seed=seed, verbose=0, **hp)
 
     curve: list[tuple[int, float]] = []
     timers = {"eval": 0.0}

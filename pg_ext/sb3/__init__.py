@@ -2,13 +2,22 @@
 
 - :class:`CEM` -- the cross-entropy method, (8.7) (``cem.py``)
 - :class:`LSRS` -- least-squares random search, (8.6), with ARS's refinements (``lsrs.py``)
-- :class:`LinearPolicy`, :class:`MlpPolicy` -- their deterministic policies (``policies.py``)
-
-PG and QVAC (issue 4, part B) go in ``pg.py`` and ``qvac.py`` and are exported here too.
+- :class:`PG` -- REINFORCE with a baseline, (8.8)-(8.11) (``pg.py``)
+- :class:`QVAC` -- actor-critic with fitted Q and V critics, advantage q - v, (8.13)-(8.18) (``qvac.py``)
+- :class:`LinearPolicy`, :class:`MlpPolicy` -- the deterministic policies of CEM and LSRS
+  (``policies.py``); :class:`LinearActorPolicy`, :class:`MlpActorPolicy` -- the stochastic
+  actors of PG and QVAC (``ac_policies.py``). Each algorithm takes ``"LinearPolicy"`` and
+  ``"MlpPolicy"`` by name, as SB3's own do.
 """
 
+from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 from .cem import CEM
 from .lsrs import LSRS
+from .pg import PG
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
+from .qvac import QVAC
 
-__all__ = ["CEM", "LSRS", "LinearPolicy", "MlpPolicy", "SearchPolicy"]
+__all__ = [
+    "CEM", "LSRS", "PG", "QVAC", "LinearPolicy", "MlpPolicy", "SearchPolicy",
+    "ActorPolicy", "LinearActorPolicy", "MlpActorPolicy",
+]
