@@ -1,7 +1,7 @@
 """Tables and learning-curve plots from a suite's run records.
 
     python -m benchmarks.report                       # results/quick
-    python -m benchmarks.report --results benchmarks/results/full --readme
+    python -m benchmarks.report --results benchmarks/results/full --readme README.md
 
 Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from rliable),
 env steps to the task's reward threshold, wall time and env steps per second. Across
@@ -178,7 +178,9 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
     for task in sorted(grouped):
         parts += [task_table(task, grouped[task]), ""]
         if plots:
-            plot_task(task, grouped[task], results_dir / "plots" / plot_name(task))
+            plot_path = results_dir / "plots" / plot_name(task)
+            plot_task(task, grouped[task], plot_path)
+            parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
     agg = aggregate_table(grouped)
     if agg:
         parts += [agg, ""]
@@ -187,19 +189,37 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
         parts += ["### Runs that failed", ""]
         parts += [f"- {r['key']}: {r.get('error', 'unknown error')}" for r in failed]
         parts.append("")
-    if plots:
-        parts.append(f"Learning curves: {results_dir / 'plots'}/<task>.png")
     text = "\n".join(parts)
     (results_dir / "report.md").write_text(text + "\n")
     return text
+
+
+README_START = "<!-- results:start (written by python -m benchmarks.report --readme) -->"
+README_END = "<!-- results:end -->"
+
+
+def write_into_readme(readme: Path, report: str, command: str) -> None:
+    """Replace the README's results section (between the markers) with ``report``."""
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise ValueError(f"{readme} has no results markers ({README_START} ... {README_END})")
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    # plot paths relative to the README, so they render on the repository page
+    body = report.replace(str(Path(readme).parent.resolve()) + "/", "")
+    readme.write_text(f"{head}{README_START}\n_Rebuilt by `{command}`._\n\n{body}\n{README_END}{tail}")
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=Path("results/quick"))
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--readme", type=Path, help="also write the report into this README's results section")
     args = parser.parse_args(argv)
-    print(build_report(args.results, plots=not args.no_plots))
+    report = build_report(args.results, plots=not args.no_plots)
+    print(report)
+    if args.readme:
+        write_into_readme(args.readme, report, f"python -m benchmarks.report --results {args.results}")
 
 
 if __name__ == "__main__":
