@@ -22,7 +22,7 @@ and merged in job order, so they too do not depend on how the jobs were spread.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np

@@ -63,18 +63,10 @@ from pg_ext.core.population import (
     make_jobs,
 )
 
+from ._env import attach_env, check_spaces, env_from_id
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 
 EVALUATION_MODES = ("auto", "envs", "vec_env")
-
-
-def make_env_from_id(env_id: str) -> gym.Env:
-    """A gymnasium env for a pg_ext task id (``"lqr/dean"``) or a gymnasium id (``"Pendulum-v1"``)."""
-    from pg_ext.envs import TASKS, make_gym_env
-
-    if env_id in TASKS:
-        return make_gym_env(env_id)
-    return gym.make(env_id)
 
 
 # ------------------------------------------------------------------------------------
@@ -296,28 +288,10 @@ class PopulationAlgorithm(BaseAlgorithm):
 
     # ---- env -------------------------------------------------------------------------
 
-    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        name = type(self).__name__
-        if not isinstance(action_space, self.supported_action_spaces):
-            supported = ", ".join(s.__name__ for s in self.supported_action_spaces)
-            raise ValueError(f"{name} does not support the action space {action_space}; supported: {supported}")
-        if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
-            raise ValueError(f"{name} needs a flat (1-d) Box action space; got {action_space}")
-        if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1):
-            raise ValueError(f"{name} needs a flat (1-d) Box observation space; got {observation_space}")
-
     def _attach_env(self, env: GymEnv | str) -> None:
-        if isinstance(env, str):
-            if self.worker_env is None:
-                self.worker_env = env  # workers build their envs from the same id
-            env = make_env_from_id(env)
-        env = self._wrap_env(env, self.verbose, monitor_wrapper=True)
-        self._check_spaces(env.observation_space, env.action_space)
-        self.observation_space = env.observation_space
-        self.action_space = env.action_space
-        self.n_envs = env.num_envs
-        self.env = env
-        self._vec_normalize_env = unwrap_vec_normalize(env)
+        if isinstance(env, str) and self.worker_env is None:
+            self.worker_env = env  # workers build their envs from the same id
+        attach_env(self, env)
 
     def _check_workers(self) -> None:
         if self.n_workers > 1:
@@ -338,9 +312,9 @@ class PopulationAlgorithm(BaseAlgorithm):
     def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
         """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
         if isinstance(env, str):
-            env = make_env_from_id(env)
+            env = env_from_id(env)
         env = self._wrap_env(env, self.verbose)
-        self._check_spaces(env.observation_space, env.action_space)
+        check_spaces(type(self).__name__, env.observation_space, env.action_space)
         super().set_env(env, force_reset=force_reset)
 
     @classmethod
@@ -348,7 +322,7 @@ class PopulationAlgorithm(BaseAlgorithm):
              print_system_info: bool = False, force_reset: bool = True, **kwargs):
         """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``; the search state comes back too."""
         if isinstance(env, str):
-            env = make_env_from_id(env)
+            env = env_from_id(env)
         return super().load(path, env=env, device=device, custom_objects=custom_objects,
                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
 

@@ -36,20 +36,9 @@ from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-__all__ = ["ActorPolicy", "MlpActorPolicy", "LinearActorPolicy", "CategoricalActions", "check_spaces"]
+from ._env import check_spaces
 
-
-def check_spaces(owner: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-    """Raise ``ValueError`` naming the space and ``owner`` unless the observations are a flat
-    ``Box`` and the actions a flat ``Box`` or a ``Discrete``."""
-    if not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1):
-        raise ValueError(f"{owner} needs a flat Box observation space; got {observation_space!r}")
-    if isinstance(action_space, spaces.Discrete):
-        return
-    if isinstance(action_space, spaces.Box) and len(action_space.shape) == 1:
-        return
-    raise ValueError(f"{owner} supports flat Box (Gaussian policy) and Discrete (categorical policy) "
-                     f"action spaces; got {action_space!r}")
+__all__ = ["ActorPolicy", "MlpActorPolicy", "LinearActorPolicy", "CategoricalActions"]
 
 
 class CategoricalActions(th.distributions.Categorical):

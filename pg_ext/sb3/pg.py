@@ -45,13 +45,12 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import get_device, obs_as_tensor
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv
 
 from pg_ext.core.critics import CRITIC_KINDS, batch_next_actions, make_v_critic, v_td_loss
 from pg_ext.core.score import (
@@ -66,9 +65,9 @@ from pg_ext.core.score import (
     set_ascent_grad,
 )
 
-from pg_ext.envs import TASKS, make_gym_env
 
-from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy, check_spaces
+from ._env import attach_env, check_spaces
+from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 
 __all__ = ["PG", "EpisodicOnPolicyAlgorithm", "EpisodeBuffer", "Segment", "TorchRNG"]
 
@@ -308,17 +307,8 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
     # ---- set-up ------------------------------------------------------------------------
 
     def _attach_env(self, env: GymEnv | str) -> None:
-        """What ``BaseAlgorithm.__init__`` does with an env, less its finite-bounds assertion;
-        a string may also be a pg_ext task id (``"lqr/dean"``)."""
-        if isinstance(env, str) and env in TASKS:
-            env = make_gym_env(env)
-        env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose, monitor_wrapper=True)
-        check_spaces(type(self).__name__, env.observation_space, env.action_space)
-        self.observation_space = env.observation_space
-        self.action_space = env.action_space
-        self.n_envs = env.num_envs
-        self.env = env
-        self._vec_normalize_env = unwrap_vec_normalize(env)
+        """What ``BaseAlgorithm.__init__`` does with an env, less its finite-bounds assertion."""
+        attach_env(self, env)
 
     def _setup_model(self) -> None:
         check_spaces(type(self).__name__, self.observation_space, self.action_space)
