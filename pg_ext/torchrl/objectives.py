@@ -1,0 +1,803 @@
+"""TorchRL losses for the chapter's policy gradients: :class:`PGLoss` (8.8)-(8.12) and :class:`QVACLoss` (8.13)-(8.18).
+
+Both are :class:`torchrl.objectives.LossModule` s: keys declared in one ``_AcceptedKeys``
+dataclass (renamed with ``set_keys``), outputs named ``loss_*``, a
+:class:`~torchrl.modules.ProbabilisticActor` for the policy and
+:class:`~torchrl.modules.ValueOperator` s for the critics, built the usual way (the q
+critic's ``in_keys`` include the action key).
+
+None of the math lives here. The gradient of :class:`PGLoss` is
+:func:`pg_ext.core.score.policy_gradient`'s estimate; the TD losses, the advantage and
+the consistency penalty of :class:`QVACLoss` are :mod:`pg_ext.core.critics`'. This module
+only moves tensors between TensorDicts and those functions: it reshapes a batch into
+trajectories, checks that it has the layout the estimator needs, and wraps the TorchRL
+networks as plain tensor functions.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import distributions as D
+from torch import nn
+from torch.func import functional_call
+from torchrl.objectives.common import LossModule
+
+from pg_ext.core.critics import TD_TARGETS, advantage, batch_next_actions, consistency_penalty, q_td_loss, v_td_loss
+from pg_ext.core.returns import discounted_return
+from pg_ext.core.score import (
+    BASELINE_ESTIMATES,
+    BASELINES,
+    FORMS,
+    TrajectoryBatch,
+    policy_gradient,
+    policy_parameters,
+)
+
+__all__ = ["PGLoss", "QVACLoss", "TrajectoryLayoutError"]
+
+_DISCRETE_DISTRIBUTIONS = (D.Categorical, D.OneHotCategorical, D.Bernoulli, D.Binomial, D.Geometric, D.Poisson,
+                           D.Multinomial, D.RelaxedOneHotCategorical)
+
+
+class TrajectoryLayoutError(ValueError):
+    """A batch lacks the trajectory structure a loss needs (time along the last batch dimension)."""
+
+
+# --------------------------------------------------------------------------------- glue helpers
+
+
+def _key_str(key: NestedKey) -> str:
+    return key if isinstance(key, str) else ".".join(key)
+
+
+@dataclass(frozen=True)
+class _Features:
+    """Some entries of a TensorDict as one flat feature vector, and back.
+
+    Core's functions take tensors ``(..., d)``; TorchRL networks read named entries. The
+    entries ``keys`` (event shapes ``shapes``, after the batch dims) are flattened and
+    concatenated in this order, and :meth:`split` undoes it.
+    """
+
+    keys: tuple
+    shapes: tuple
+    dtypes: tuple
+
+    @classmethod
+    def of(cls, td: TensorDictBase, keys: Sequence[NestedKey]) -> "_Features":
+        missing = [k for k in keys if k not in td.keys(True)]
+        if missing:
+            raise KeyError(f"the batch has no entry {[_key_str(k) for k in missing]} (the networks' in_keys); "
+                           f"it holds {sorted(_key_str(k) for k in td.keys(True, True))}")
+        tensors = [td.get(k) for k in keys]
+        return cls(tuple(keys), tuple(t.shape[td.batch_dims:] for t in tensors), tuple(t.dtype for t in tensors))
+
+    @property
+    def sizes(self) -> list[int]:
+        return [int(torch.Size(s).numel()) for s in self.shapes]
+
+    def cat(self, td: TensorDictBase, dtype: torch.dtype) -> torch.Tensor:
+        batch = td.batch_size
+        return torch.cat([td.get(k).reshape(*batch, -1).to(dtype) for k in self.keys], dim=-1)
+
+    def split(self, x: torch.Tensor, keys: Sequence[NestedKey] | None = None) -> dict:
+        batch = x.shape[:-1]
+        pieces = torch.split(x, self.sizes, dim=-1)
+        out = {}
+        for k, shape, dtype, piece in zip(self.keys, self.shapes, self.dtypes, pieces):
+            if keys is None or k in keys:
+                t = piece.reshape(*batch, *shape)
+                out[k] = t if t.dtype == dtype or dtype.is_floating_point else t.to(dtype)
+        return out
+
+
+def _td_from(entries: dict, batch) -> TensorDict:
+    td = TensorDict({}, batch_size=batch)
+    for k, v in entries.items():
+        td.set(k, v)
+    return td
+
+
+@contextlib.contextmanager
+def _no_distribution_validation():
+    """Distributions built under ``vmap`` cannot run their data-dependent argument checks."""
+    previous = D.Distribution._validate_args
+    D.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        D.Distribution.set_default_validate_args(previous)
+
+
+def _sum_to(lp: torch.Tensor, ndim: int) -> torch.Tensor:
+    while lp.ndim > ndim:
+        lp = lp.sum(-1)
+    return lp
+
+
+def _distribution_class(actor: nn.Module):
+    for m in actor.modules():
+        cls = getattr(m, "distribution_class", None)
+        if isinstance(cls, type):
+            return cls
+    return None
+
+
+def _is_discrete_actor(actor: nn.Module, action_key: NestedKey) -> tuple[bool, str]:
+    """Whether a TorchRL actor acts in a discrete space, and what said so."""
+    cls = _distribution_class(actor)
+    if cls is not None and issubclass(cls, _DISCRETE_DISTRIBUTIONS):
+        return True, f"distribution {cls.__name__}"
+    spec = getattr(actor, "spec", None)
+    if spec is not None:
+        try:
+            leaf = spec[action_key] if action_key in spec.keys(True) else None
+        except (KeyError, AttributeError, TypeError):
+            leaf = None
+        if leaf is not None and getattr(leaf, "domain", None) == "discrete":
+            return True, f"action spec {type(leaf).__name__}"
+    return False, ""
+
+
+def _check_probabilistic_actor(actor, loss_name: str) -> None:
+    if not isinstance(actor, ProbabilisticTensorDictSequential):
+        raise ValueError(f"{loss_name} needs a probabilistic actor (e.g. torchrl.modules.ProbabilisticActor) whose "
+                         f"get_dist gives u_theta(. | x); got {type(actor).__name__}")
+
+
+class _ActorLogProb(nn.Module):
+    """log u_theta(u | x) of a TorchRL actor as a function of tensors: ``forward(obs, actions)``.
+
+    ``obs`` is the actor's in_keys flattened by ``features``; ``actions`` is ``(..., m)``
+    with the action's event shape flattened to m (restored, and cast back to an integer
+    dtype for index actions, before ``log_prob``). Log-probabilities are summed over the
+    action's event axes, so the result has shape ``obs.shape[:-1]``.
+    """
+
+    def __init__(self, actor: nn.Module, features: _Features, action_shape: torch.Size, action_dtype: torch.dtype):
+        super().__init__()
+        self.actor = actor
+        self.features = features
+        self.action_shape = action_shape
+        self.action_dtype = action_dtype
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        batch = obs.shape[:-1]
+        td = _td_from(self.features.split(obs), batch)
+        dist = self.actor.get_dist(td)
+        a = actions.reshape(*batch, *self.action_shape)
+        if not self.action_dtype.is_floating_point:
+            a = a.round().to(self.action_dtype)
+        return _sum_to(dist.log_prob(a), len(batch))
+
+
+class _ValueFunction(nn.Module):
+    """A TorchRL value network v(x) on flat features: ``forward(obs) -> (...)`` (core's VCritic interface)."""
+
+    def __init__(self, network: nn.Module, features: _Features, out_key: NestedKey):
+        super().__init__()
+        self.network = network
+        self.features = features
+        self.in_keys = [k for k in network.in_keys]
+        self.out_key = out_key
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        td = _td_from(self.features.split(obs, self.in_keys), obs.shape[:-1])
+        out = self.network(td).get(self.out_key)
+        return out.squeeze(-1) if out.shape[-1:] == (1,) else out
+
+
+class _QFunction(nn.Module):
+    """A TorchRL q network q(x, u) on flat features: ``forward(obs, actions) -> (...)`` (core's QCritic interface)."""
+
+    def __init__(self, network: nn.Module, features: _Features, action_key: NestedKey, action_shape: torch.Size,
+                 out_key: NestedKey):
+        super().__init__()
+        self.network = network
+        self.features = features
+        self.in_keys = [k for k in network.in_keys if k != action_key]
+        self.action_key = action_key
+        self.action_shape = action_shape
+        self.out_key = out_key
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        batch = obs.shape[:-1]
+        entries = self.features.split(obs, self.in_keys)
+        entries[self.action_key] = actions.reshape(*batch, *self.action_shape)
+        out = self.network(_td_from(entries, batch)).get(self.out_key)
+        return out.squeeze(-1) if out.shape[-1:] == (1,) else out
+
+
+def _flag(td: TensorDictBase, key: NestedKey, default: bool = False) -> torch.Tensor:
+    """A per-step boolean entry (``(..., 1)`` squeezed) of a TensorDict, or a constant."""
+    t = td.get(key, None)
+    if t is None:
+        return torch.full(td.batch_size, default, dtype=torch.bool, device=td.device)
+    t = t.bool()
+    while t.ndim > td.batch_dims:
+        t = t.any(-1) if t.shape[-1] != 1 else t.squeeze(-1)
+    return t
+
+
+def _scalar_per_step(td: TensorDictBase, key: NestedKey, what: str) -> torch.Tensor:
+    t = td.get(key)
+    if t.ndim == td.batch_dims + 1 and t.shape[-1] == 1:
+        t = t.squeeze(-1)
+    if t.shape != td.batch_size:
+        raise ValueError(f"{what} {_key_str(key)!r} must hold one scalar per step (shape {tuple(td.batch_size)} or "
+                         f"{tuple(td.batch_size) + (1,)}); got {tuple(t.shape)}")
+    return t
+
+
+def _as_trajectories(tensordict: TensorDictBase, keys, *, loss_name: str, whole_episodes: bool,
+                     allow_partial: bool = True) -> tuple[TensorDictBase, torch.Tensor]:
+    """The batch as rows of consecutive steps, shape ``(n, T)``, and the valid-step mask ``(n, T)``.
+
+    Time must be the last batch dimension. Leading dimensions are flattened into rows.
+    ``whole_episodes``: each row must be one trajectory -- no episode ends before the
+    last valid step of its row; with ``allow_partial=False`` it must also start at the
+    beginning of an episode (step count 0, when a step counter is present). Raises
+    :class:`TrajectoryLayoutError` naming what is wrong and how to get the layout.
+    """
+    how = ("collect with a batched env (one row per env, reset_at_each_iter=True and frames_per_batch a "
+           "multiple of num_envs x the episode length), or with Collector(..., split_trajs=True), which pads "
+           "every trajectory to its own row and marks the padding in ('collector', 'mask')")
+    if tensordict.batch_dims == 0:
+        raise TrajectoryLayoutError(f"{loss_name} needs trajectories along the time dimension; got a batch with no "
+                                    f"batch dimension")
+    if tensordict.batch_dims == 1:
+        if whole_episodes:
+            raise TrajectoryLayoutError(
+                f"{loss_name} needs whole trajectories along the time dimension, a batch of shape (n_trajectories, T); "
+                f"got a flat batch of shape {tuple(tensordict.batch_size)} (e.g. replay-buffer samples, or one "
+                f"env's collector output), which has no trajectory structure: {how}")
+        tensordict = tensordict.unsqueeze(0)
+    td = tensordict.reshape(-1, tensordict.shape[-1])
+    n, T = td.batch_size
+    mask = _flag(td, keys.mask, default=True)
+    if bool((mask[:, 1:] & ~mask[:, :-1]).any()):
+        row = int(torch.nonzero((mask[:, 1:] & ~mask[:, :-1]).any(1))[0])
+        raise TrajectoryLayoutError(f"{loss_name}: the valid steps ({_key_str(keys.mask)!r}) of row {row} are not a "
+                                    f"prefix of the row, so the row is not one time-ordered trajectory: {how}")
+    done = _flag(td.get("next"), keys.done)
+    count = td.get(keys.step_count, None)
+    if count is not None:
+        count = count.reshape(n, T, -1)[..., 0].long()
+        both = mask[:, 1:] & mask[:, :-1] & ~done[:, :-1]
+        broken = both & (count[:, 1:] != count[:, :-1] + 1)
+        if bool(broken.any()):
+            i, k = (int(v) for v in torch.nonzero(broken)[0])
+            raise TrajectoryLayoutError(
+                f"{loss_name}: row {i} is not in time order: {_key_str(keys.step_count)!r} goes from "
+                f"{int(count[i, k])} to {int(count[i, k + 1])} at position {k} without an episode end "
+                f"(a shuffled or sub-sampled batch?); the last batch dimension must be time: {how}")
+    if whole_episodes:
+        last_valid = mask & ~torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
+        inner_end = done & mask & ~last_valid
+        if bool(inner_end.any()):
+            i, k = (int(v) for v in torch.nonzero(inner_end)[0])
+            raise TrajectoryLayoutError(
+                f"{loss_name} needs one trajectory per row; row {i} holds more than one (an episode ends at step {k} "
+                f"and the row goes on): {how}")
+        if not allow_partial and count is not None:
+            late = mask[:, 0] & (count[:, 0] != 0)
+            if bool(late.any()):
+                i = int(torch.nonzero(late)[0])
+                raise TrajectoryLayoutError(
+                    f"{loss_name}: row {i} starts in the middle of an episode ({_key_str(keys.step_count)!r} = "
+                    f"{int(count[i, 0])}); pass allow_partial_trajectories=True to accept such rows, or {how}")
+    return td, mask
+
+
+def _gamma_hyperparameter(loss: LossModule, value_type, hyperparams: dict) -> LossModule:
+    """``make_value_estimator`` of the losses here: only ``gamma`` is a hyperparameter.
+
+    Their advantages are the chapter's estimates computed in :mod:`pg_ext.core` (returns
+    and baselines, or q - v), not a TorchRL value estimator (GAE, TD(lambda), ...).
+    """
+    name = type(loss).__name__
+    if value_type is not None:
+        raise NotImplementedError(
+            f"{name} does not use a TorchRL value estimator ({value_type}): its advantage is the chapter's "
+            "estimate from pg_ext.core; only make_value_estimator(gamma=...) is supported")
+    unknown = set(hyperparams) - {"gamma", "device"}
+    if unknown:
+        raise TypeError(f"{name}.make_value_estimator accepts gamma only; got {sorted(unknown)}")
+    if "gamma" in hyperparams:
+        loss.gamma = float(hyperparams["gamma"])
+    return loss
+
+
+# --------------------------------------------------------------------------------- PGLoss
+
+
+class PGLoss(LossModule):
+    """REINFORCE with a baseline: the likelihood-ratio policy gradient (8.8)-(8.12) with the baselines of 8.3.1.
+
+    ``loss_objective`` is a surrogate whose gradient with respect to the actor's
+    parameters is minus :func:`pg_ext.core.score.policy_gradient`'s estimate of grad J on
+    the batch (minus, for minimisation), so any torch optimizer stepping on it climbs J;
+    its *value* is minus the batch's mean discounted return, -J-hat (8.5). With a critic,
+    ``loss_value`` is the TD loss (8.16) of v (:func:`pg_ext.core.critics.v_td_loss`).
+
+    Batch layout. The estimator works on whole trajectories: the batch must have time
+    as its last batch dimension and one trajectory per row, shape ``(n_trajectories, T)``
+    (leading dimensions beyond two are flattened into rows). Two ways to collect it:
+
+    - a batched env of ``n`` copies, ``Collector(..., reset_at_each_iter=True)`` and
+      ``frames_per_batch`` a multiple of ``n`` x the episode length (each row is one
+      env's episode); or
+    - ``Collector(..., split_trajs=True)``, which pads each trajectory to its own row
+      and marks the padding in ``("collector", "mask")`` (read through ``set_keys(mask=...)``).
+
+    A flat batch (replay-buffer samples, an unbatched env's output), a row with more
+    than one episode, or a row out of time order (checked on the ``step_count`` entry of
+    :class:`~torchrl.envs.StepCounter`, when present) raises
+    :class:`TrajectoryLayoutError`. This holds for every baseline (the returns are sums
+    along rows), and matters most for ``"optimal"``, whose per-parameter baseline is
+    built from per-trajectory scores g(tau). Rows that start mid-episode (step count not 0)
+    are rejected unless ``allow_partial_trajectories=True``; rows cut by the end of the
+    batch are accepted (a trajectory truncated there).
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): the policy u_theta(u | x), e.g. a
+            :class:`~torchrl.modules.ProbabilisticActor`; continuous or discrete actions.
+        critic_network (TensorDictModule, optional): v(x), e.g. a
+            :class:`~torchrl.modules.ValueOperator` writing ``"state_value"``; needed by
+            ``baseline="value"`` (and usable under ``"optimal"`` with
+            ``form="reward_to_go"``, where the per-parameter baseline is fitted on top of v).
+
+    Keyword Args:
+        baseline (str): ``"optimal"`` (default; b_i = E[g_i^2 R] / E[g_i^2], 8.3.1 example 2),
+            ``"mean"`` (the batch mean return, example 1), ``"none"`` or ``"value"`` (v(x_k), 8.17).
+        form (str): ``"whole"`` (R(tau) weights every step, (8.8)) or ``"reward_to_go"``
+            ((8.11) with the single-trajectory q estimate (8.12)). ``"value"`` needs
+            ``"reward_to_go"``.
+        gamma (float): discount factor. Defaults to 0.99.
+        optimal_estimate (str): where the optimal baseline comes from: ``"batch"``,
+            ``"leave_one_out"`` (unbiased) -- see :func:`~pg_ext.core.score.policy_gradient`.
+        mean_estimate (str): the same choice for the mean baseline.
+        state_discount (bool): keep the gamma^k of the discounted visitation in (8.11).
+        value_coeff (float): weight of ``loss_value``.
+        td_target (str): ``"semi_gradient"`` (default) or ``"residual"`` TD target for v.
+        allow_partial_trajectories (bool): accept rows that start mid-episode.
+
+    The keys (``set_keys``): ``action``, ``reward``, ``done``, ``terminated``, ``value``
+    (the critic's output), ``mask`` (valid steps), ``step_count``.
+
+    Examples:
+        >>> actor = ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]),
+        ...                            in_keys=["loc", "scale"], distribution_class=TanhNormal)
+        >>> loss = PGLoss(actor, baseline="optimal")
+        >>> out = loss(batch)   # batch: (n_trajectories, T)
+        >>> out["loss_objective"].backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys of :class:`PGLoss` (``set_keys(name=key)``).
+
+        Attributes:
+            action (NestedKey): the action taken. Defaults to the actor's sample key (``"action"``).
+            reward (NestedKey): the reward, read under ``"next"``. Defaults to ``"reward"``.
+            done (NestedKey): end of an episode, under ``"next"``. Defaults to ``"done"``.
+            terminated (NestedKey): termination, under ``"next"``. Defaults to ``"terminated"``.
+            value (NestedKey): the critic's output v(x). Defaults to ``"state_value"``.
+            mask (NestedKey): valid (non-padding) steps. Defaults to ``("collector", "mask")``.
+            step_count (NestedKey): the step counter checked for time order. Defaults to ``"step_count"``.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        value: NestedKey = "state_value"
+        mask: NestedKey = ("collector", "mask")
+        step_count: NestedKey = "step_count"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = None
+
+    def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModuleBase | None = None,
+                 *, baseline: str = "optimal", form: str = "whole", gamma: float = 0.99,
+                 optimal_estimate: str = "batch", mean_estimate: str = "batch", state_discount: bool = True,
+                 value_coeff: float = 1.0, td_target: str = "semi_gradient",
+                 allow_partial_trajectories: bool = False):
+        if baseline not in BASELINES:
+            raise ValueError(f"unknown baseline {baseline!r}; known: {BASELINES}")
+        if form not in FORMS:
+            raise ValueError(f"unknown form {form!r}; known: {FORMS}")
+        for name, est in (("optimal_estimate", optimal_estimate), ("mean_estimate", mean_estimate)):
+            if est not in BASELINE_ESTIMATES:
+                raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
+        if td_target not in TD_TARGETS:
+            raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
+        if baseline == "value" and critic_network is None:
+            raise ValueError("PGLoss(baseline='value') needs a critic_network v(x)")
+        if baseline == "value" and form != "reward_to_go":
+            raise ValueError("PGLoss(baseline='value') subtracts v(x_k) from the reward-to-go: use form='reward_to_go'")
+        if critic_network is not None and baseline in ("none", "mean"):
+            raise ValueError(f"PGLoss(baseline={baseline!r}) does not use a critic; pass critic_network only with "
+                             "baseline='value' (or 'optimal' with form='reward_to_go')")
+        if critic_network is not None and baseline == "optimal" and form != "reward_to_go":
+            raise ValueError("the optimal baseline on top of a critic's v(x_k) needs form='reward_to_go'")
+        _check_probabilistic_actor(actor_network, "PGLoss")
+        super().__init__()
+        self.actor_network = actor_network
+        self.critic_network = critic_network
+        self.baseline = baseline
+        self.form = form
+        self.gamma = float(gamma)
+        self.optimal_estimate = optimal_estimate
+        self.mean_estimate = mean_estimate
+        self.state_discount = state_discount
+        self.value_coeff = float(value_coeff)
+        self.td_target = td_target
+        self.allow_partial_trajectories = allow_partial_trajectories
+        keys = getattr(actor_network, "dist_sample_keys", None)
+        if keys:
+            self.set_keys(action=keys[0])
+        if critic_network is not None and self.tensor_keys.action in critic_network.in_keys:
+            raise ValueError("PGLoss's critic is a state value v(x); its in_keys must not include the action key "
+                             f"{_key_str(self.tensor_keys.action)!r}")
+
+    @property
+    def functional(self) -> bool:
+        return False
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """No TorchRL value estimator to forward keys to."""
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        return _gamma_hyperparameter(self, value_type, hyperparams)
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        keys = [k.action, ("next", k.reward), ("next", k.done), ("next", k.terminated), *self.actor_network.in_keys]
+        if self.critic_network is not None:
+            keys += [*self.critic_network.in_keys, *[("next", key) for key in self.critic_network.in_keys]]
+        return list(dict.fromkeys(keys))
+
+    @property
+    def out_keys(self):
+        return ["loss_objective", *(["loss_value"] if self.critic_network is not None else []), "return_mean"]
+
+    # -- pieces
+
+    def _trajectories(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+        return _as_trajectories(tensordict, self.tensor_keys, loss_name=f"PGLoss(baseline={self.baseline!r})",
+                                whole_episodes=True, allow_partial=self.allow_partial_trajectories)
+
+    def _values(self, td: TensorDictBase) -> tuple[_ValueFunction, torch.Tensor, torch.Tensor]:
+        """The critic as core's v(x) on flat features, with the features of x_k and x_{k+1}."""
+        features = _Features.of(td, self.critic_network.in_keys)
+        v = _ValueFunction(self.critic_network, features, self.tensor_keys.value)
+        dtype = _float_dtype(self.critic_network)
+        return v, features.cat(td, dtype), features.cat(td.get("next"), dtype)
+
+    def log_prob_module(self, td: TensorDictBase) -> tuple[_ActorLogProb, torch.Tensor, torch.Tensor]:
+        """The actor as core's ``log_prob_fn`` module for this batch, with its flat observations and actions."""
+        features = _Features.of(td, self.actor_network.in_keys)
+        action = td.get(self.tensor_keys.action)
+        if action.requires_grad:
+            raise RuntimeError(f"the stored {_key_str(self.tensor_keys.action)!r} requires grad")
+        module = _ActorLogProb(self.actor_network, features, action.shape[td.batch_dims:], action.dtype)
+        dtype = _float_dtype(self.actor_network)
+        obs = features.cat(td, dtype)
+        actions = action.reshape(*td.batch_size, -1).to(dtype)
+        return module, obs, actions
+
+    def trajectory_batch(self, tensordict: TensorDictBase) -> tuple[TrajectoryBatch, _ActorLogProb, TensorDictBase]:
+        """The batch as core's :class:`~pg_ext.core.score.TrajectoryBatch` (checked layout), the
+        actor's log-likelihood module, and the ``(n, T)`` TensorDict."""
+        td, mask = self._trajectories(tensordict)
+        module, obs, actions = self.log_prob_module(td)
+        rewards = _scalar_per_step(td.get("next"), self.tensor_keys.reward, "the reward")
+        values = None
+        if self.critic_network is not None:
+            with torch.no_grad():
+                v, obs_v, _ = self._values(td)
+                values = v(obs_v)
+        batch = TrajectoryBatch(obs, actions, rewards, mask.to(obs.dtype), values, dtype=obs.dtype)
+        return batch, module, td
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch, module, td = self.trajectory_batch(tensordict)
+        params = policy_parameters(module)
+        if not params:
+            raise ValueError("PGLoss: the actor has no trainable parameters")
+
+        def log_prob_fn(p, obs, actions):
+            return functional_call(module, dict(p), (obs, actions), strict=False)
+
+        with _no_distribution_validation():
+            pg = policy_gradient(log_prob_fn, params, batch, baseline=self.baseline, form=self.form, gamma=self.gamma,
+                                 optimal_estimate=self.optimal_estimate, mean_estimate=self.mean_estimate,
+                                 state_discount=self.state_discount)
+        live = [p for _, p in module.named_parameters() if p.requires_grad]
+        flat = torch.cat([p.reshape(-1) for p in live])
+        J = discounted_return(batch.rewards, self.gamma).mean()
+        # gradient: -grad J-hat from core; value: -J-hat (the surrogate term is zero-valued)
+        loss_objective = -(pg.grad.detach().to(flat.dtype) * (flat - flat.detach())).sum() - J.detach()
+        out = TensorDict({"loss_objective": loss_objective, "return_mean": J.detach()}, batch_size=[])
+        if self.critic_network is not None:
+            out.set("loss_value", self.value_coeff * self._value_loss(td, batch.mask))
+        return out
+
+    def _value_loss(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
+        v, obs, next_obs = self._values(td)
+        k = self.tensor_keys
+        rewards = _scalar_per_step(td.get("next"), k.reward, "the reward")
+        terminated = _flag(td.get("next"), k.terminated)
+        return v_td_loss(v, obs, rewards, next_obs, terminated & mask.bool(), self.gamma, target=self.td_target,
+                         mask=mask)
+
+    def value_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Only ``loss_value``, the TD loss (8.16) of the critic."""
+        if self.critic_network is None:
+            raise ValueError("PGLoss has no critic_network")
+        td, mask = self._trajectories(tensordict)
+        return TensorDict({"loss_value": self.value_coeff * self._value_loss(td, mask.float())}, batch_size=[])
+
+
+def _float_dtype(module: nn.Module) -> torch.dtype:
+    for p in module.parameters():
+        if p.dtype.is_floating_point:
+            return p.dtype
+    return torch.get_default_dtype()
+
+
+# --------------------------------------------------------------------------------- QVACLoss
+
+
+class QVACLoss(LossModule):
+    """Q-plus-V advantage actor-critic, 8.5: q fitted by (8.14), v by (8.16), advantage a = q - v (8.17, 8.18).
+
+    Outputs:
+
+    - ``loss_objective``: minus the mean over valid steps of a(x_k, u_k) log u_theta(u_k | x_k)
+      with a = q - v from :func:`pg_ext.core.critics.advantage` (detached), whose gradient
+      is minus (8.17)'s estimate; it reaches the actor only;
+    - ``loss_qvalue``: :func:`pg_ext.core.critics.q_td_loss`, (8.14), with the next action
+      u_{k+1} taken from the batch (the on-policy, SARSA-style target of the chapter); where
+      the batch has no next action (the last step of a row, or an episode boundary inside
+      a row) it is sampled from the actor at the next observation, so a truncated
+      episode still bootstraps; after a termination nothing bootstraps;
+    - ``loss_value``: :func:`pg_ext.core.critics.v_td_loss`, (8.16);
+    - ``loss_consistency`` (when ``consistency_coeff > 0``): ``consistency_coeff`` times
+      :func:`pg_ext.core.critics.consistency_penalty`, (v(x) - mean_j q(x, u_j))^2 with
+      ``consistency_samples`` actions u_j ~ u_theta(. | x): the chapter's way of imposing
+      E_u[a(x, u)] = 0 (8.15) on partly fitted critics.
+
+    The critic losses reach the critics only; the actor loss reaches the actor only.
+    ``critic_loss`` and ``actor_loss`` give the two groups separately, so the chapter's
+    order -- fit the critics a few warm-started steps, then step the actor -- is a loop
+    over them (:class:`pg_ext.torchrl.QVACTrainer` does it).
+
+    Batch layout: time along the last batch dimension (a collector's ``(num_envs, T)`` or
+    ``(T,)`` output, episodes may follow each other within a row: the done flags mark
+    the boundaries; ``split_trajs=True`` padding is honoured through the ``mask`` key).
+    A batch out of time order (checked on ``step_count``, when present) raises
+    :class:`TrajectoryLayoutError`, since u_{k+1} must come from the step after u_k.
+
+    QVAC needs a continuous action space: q is a function of [x; u] (8.5). A discrete
+    actor raises ``ValueError``.
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): the policy.
+        qvalue_network (TensorDictModule): q(x, u), e.g.
+            ``ValueOperator(net, in_keys=["observation", "action"])`` writing ``"state_action_value"``.
+        value_network (TensorDictModule): v(x), e.g. ``ValueOperator(net, in_keys=["observation"])``.
+
+    Keyword Args:
+        consistency_coeff (float): weight of the consistency penalty (0 disables it). Defaults to 0.1.
+        consistency_samples (int): actions sampled per state for it. Defaults to 4.
+        consistency_detach (str, optional): ``None`` (both critics move), ``"q"`` (only v) or ``"v"``.
+        gamma (float): discount factor. Defaults to 0.99.
+        qvalue_coeff, value_coeff (float): weights of the TD losses.
+        td_target (str): ``"semi_gradient"`` (default) or ``"residual"``.
+        normalize_advantage (bool): divide the advantage by its std over the batch (not centred).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys of :class:`QVACLoss` (``set_keys(name=key)``).
+
+        Attributes:
+            action (NestedKey): the action. Defaults to the actor's sample key (``"action"``).
+            reward (NestedKey): the reward, under ``"next"``. Defaults to ``"reward"``.
+            done (NestedKey): end of an episode, under ``"next"``. Defaults to ``"done"``.
+            terminated (NestedKey): termination, under ``"next"``. Defaults to ``"terminated"``.
+            value (NestedKey): v's output. Defaults to ``"state_value"``.
+            state_action_value (NestedKey): q's output. Defaults to ``"state_action_value"``.
+            mask (NestedKey): valid (non-padding) steps. Defaults to ``("collector", "mask")``.
+            step_count (NestedKey): the step counter checked for time order. Defaults to ``"step_count"``.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        value: NestedKey = "state_value"
+        state_action_value: NestedKey = "state_action_value"
+        mask: NestedKey = ("collector", "mask")
+        step_count: NestedKey = "step_count"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = None
+
+    def __init__(self, actor_network: ProbabilisticTensorDictSequential, qvalue_network: TensorDictModuleBase,
+                 value_network: TensorDictModuleBase, *, consistency_coeff: float = 0.1, consistency_samples: int = 4,
+                 consistency_detach: str | None = None, gamma: float = 0.99, qvalue_coeff: float = 1.0,
+                 value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False):
+        _check_probabilistic_actor(actor_network, "QVACLoss")
+        if td_target not in TD_TARGETS:
+            raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
+        if consistency_detach not in (None, "q", "v"):
+            raise ValueError(f"consistency_detach must be None, 'q' or 'v'; got {consistency_detach!r}")
+        if consistency_samples < 1:
+            raise ValueError(f"consistency_samples must be >= 1; got {consistency_samples}")
+        if consistency_coeff < 0:
+            raise ValueError(f"consistency_coeff must be >= 0; got {consistency_coeff}")
+        super().__init__()
+        self.actor_network = actor_network
+        self.qvalue_network = qvalue_network
+        self.value_network = value_network
+        self.consistency_coeff = float(consistency_coeff)
+        self.consistency_samples = int(consistency_samples)
+        self.consistency_detach = consistency_detach
+        self.gamma = float(gamma)
+        self.qvalue_coeff = float(qvalue_coeff)
+        self.value_coeff = float(value_coeff)
+        self.td_target = td_target
+        self.normalize_advantage = normalize_advantage
+        keys = getattr(actor_network, "dist_sample_keys", None)
+        if keys:
+            self.set_keys(action=keys[0])
+        discrete, why = _is_discrete_actor(actor_network, self.tensor_keys.action)
+        if discrete:
+            raise ValueError(f"QVACLoss needs a continuous action space (q is a function of [x; u], 8.5); the actor "
+                             f"is discrete ({why})")
+        self._check_critics()
+
+    def _check_critics(self) -> None:
+        a = self.tensor_keys.action
+        if a not in self.qvalue_network.in_keys:
+            raise ValueError(f"QVACLoss's qvalue_network is q(x, u): its in_keys {self.qvalue_network.in_keys} must "
+                             f"include the action key {_key_str(a)!r}")
+        if a in self.value_network.in_keys:
+            raise ValueError(f"QVACLoss's value_network is v(x): its in_keys must not include the action key "
+                             f"{_key_str(a)!r}")
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        if "action" in kwargs and hasattr(self, "qvalue_network"):
+            self._check_critics()
+
+    @property
+    def functional(self) -> bool:
+        return False
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """No TorchRL value estimator to forward keys to."""
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        return _gamma_hyperparameter(self, value_type, hyperparams)
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        keys = [k.action, ("next", k.reward), ("next", k.done), ("next", k.terminated)]
+        for net in (self.actor_network, self.qvalue_network, self.value_network):
+            keys += [key for key in net.in_keys if key != k.action]
+            keys += [("next", key) for key in net.in_keys if key != k.action]
+        return list(dict.fromkeys(keys))
+
+    @property
+    def out_keys(self):
+        return ["loss_objective", "loss_qvalue", "loss_value",
+                *(["loss_consistency"] if self.consistency_coeff > 0 else []), "advantage_mean", "advantage_std"]
+
+    # -- pieces
+
+    def _prepare(self, tensordict: TensorDictBase) -> dict:
+        """Everything the four losses share, computed once per batch."""
+        td, mask = _as_trajectories(tensordict, self.tensor_keys, loss_name="QVACLoss", whole_episodes=False)
+        k = self.tensor_keys
+        action = td.get(k.action)
+        if not action.dtype.is_floating_point:
+            raise ValueError(f"QVACLoss needs continuous actions (q is a function of [x; u], 8.5); the batch's "
+                             f"{_key_str(k.action)!r} has dtype {action.dtype}")
+        if action.requires_grad:
+            raise RuntimeError(f"the stored {_key_str(k.action)!r} requires grad")
+        action_shape = action.shape[td.batch_dims:]
+        dtype = _float_dtype(self.qvalue_network)
+        critic_keys = list(dict.fromkeys([key for key in self.qvalue_network.in_keys if key != k.action]
+                                         + list(self.value_network.in_keys)))
+        features = _Features.of(td, critic_keys)
+        nxt = td.get("next")
+        q = _QFunction(self.qvalue_network, features, k.action, action_shape, k.state_action_value)
+        v = _ValueFunction(self.value_network, features, k.value)
+        n, T = td.batch_size
+        actions = action.reshape(n, T, -1).to(dtype)
+        done = _flag(nxt, k.done)
+        terminated = _flag(nxt, k.terminated)
+        return {
+            "td": td, "mask": mask, "q": q, "v": v, "obs": features.cat(td, dtype), "next_obs": features.cat(nxt, dtype),
+            "actions": actions, "action_shape": action_shape, "rewards": _scalar_per_step(nxt, k.reward, "the reward"),
+            "done": done, "terminated": terminated,
+        }
+
+    def _actor_td(self, td: TensorDictBase) -> TensorDictBase:
+        return td.select(*self.actor_network.in_keys, strict=True)
+
+    @torch.no_grad()
+    def _sample_actions(self, td: TensorDictBase, shape=()) -> torch.Tensor:
+        dist = self.actor_network.get_dist(self._actor_td(td))
+        u = dist.sample(shape)
+        return u.reshape(*u.shape[: len(shape) + td.batch_dims], -1)
+
+    def _next_actions(self, p: dict) -> torch.Tensor:
+        """u_{k+1} for (8.14): the batch's next action, or one sampled at x_{k+1} where the batch has none."""
+        td, mask, done = p["td"], p["mask"], p["done"]
+        sampled = self._sample_actions(td.get("next")).to(p["actions"].dtype)
+        shifted, _ = batch_next_actions(p["actions"], sampled[:, -1])
+        last_valid = mask & ~torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
+        boundary = done | last_valid
+        return torch.where(boundary[..., None], sampled, shifted)
+
+    def _critic_losses(self, p: dict) -> dict:
+        m = p["mask"].to(p["obs"].dtype)
+        term = p["terminated"] & p["mask"]
+        out = {
+            "loss_qvalue": self.qvalue_coeff * q_td_loss(p["q"], p["obs"], p["actions"], p["rewards"], p["next_obs"],
+                                                         self._next_actions(p), term, self.gamma,
+                                                         target=self.td_target, mask=m),
+            "loss_value": self.value_coeff * v_td_loss(p["v"], p["obs"], p["rewards"], p["next_obs"], term,
+                                                       self.gamma, target=self.td_target, mask=m),
+        }
+        if self.consistency_coeff > 0:
+            valid = p["mask"]
+            obs = p["obs"][valid]
+            sampled = self._sample_actions(p["td"][valid], (self.consistency_samples,)).to(obs.dtype)
+            out["loss_consistency"] = self.consistency_coeff * consistency_penalty(
+                p["q"], p["v"], obs, sampled, detach=self.consistency_detach)
+        return out
+
+    def _actor_losses(self, p: dict) -> dict:
+        mask = p["mask"]
+        with torch.no_grad():
+            adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
+            m = mask.to(adv.dtype)
+            cnt = m.sum().clamp(min=1)
+            mean = (adv * m).sum() / cnt
+            std = (((adv - mean) ** 2 * m).sum() / cnt).sqrt()
+            weight = adv / std.clamp(min=1e-8) if self.normalize_advantage else adv
+        td = p["td"]
+        dist = self.actor_network.get_dist(self._actor_td(td))
+        action = td.get(self.tensor_keys.action)
+        logp = _sum_to(dist.log_prob(action), td.batch_dims)
+        loss = -torch.where(mask, logp * weight, torch.zeros_like(logp)).sum() / cnt
+        return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        p = self._prepare(tensordict)
+        return TensorDict({**self._actor_losses(p), **self._critic_losses(p)}, batch_size=[])
+
+    def critic_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``loss_qvalue``, ``loss_value`` and ``loss_consistency``: gradients reach the critics only."""
+        return TensorDict(self._critic_losses(self._prepare(tensordict)), batch_size=[])
+
+    def actor_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``loss_objective`` (and advantage statistics) with the current critics: gradients reach the actor only."""
+        return TensorDict(self._actor_losses(self._prepare(tensordict)), batch_size=[])

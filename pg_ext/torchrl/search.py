@@ -1,0 +1,566 @@
+"""Population methods on a TorchRL ``EnvBase``: :class:`CEM` (8.7) and :class:`LSRS` (8.6).
+
+The search itself -- which parameter vectors to try, and the update from their returns --
+is :mod:`pg_ext.core.searchers`' ask/tell (:class:`~pg_ext.core.searchers.CEMSearcher`,
+:class:`~pg_ext.core.searchers.LSRSSearcher`). This module rolls the asked population out
+on the user's TorchRL env with the user's ``TensorDictModule`` policy and hands the
+returns back as a :class:`~pg_ext.core.population.PopulationResult`.
+
+How the population is batched. Each candidate's episode is a *job*
+(:func:`pg_ext.core.population.make_jobs`); jobs run in chunks of ``B`` =
+``env.batch_size.numel()`` at a time, one job per sub-env:
+
+- the policy's parameters are batched with ``torch.func``: the trainable entries of
+  ``TensorDict.from_module(policy)`` are stacked to a ``(B, ...)`` TensorDict (buffers
+  and frozen parameters expanded), and every step is one
+  ``torch.vmap(lambda p, td: p.to_module(policy) ... policy(td))`` call over the ``B``
+  sub-envs;
+- the env is the user's, batched or not: a batched env (``SerialEnv``, ``ParallelEnv``,
+  a ``GymWrapper`` around a gymnasium vector env -- :func:`make_batched_env` builds one
+  in-process) steps all ``B`` sub-envs at once; an unbatched env (``B = 1``) is reused
+  for one candidate after the other, without ``vmap``. A population whose size is a
+  multiple of ``B`` keeps every sub-env busy.
+
+A sub-env whose episode ends is reset by ``step_and_maybe_reset`` and idles (its steps are
+not counted) until the chunk is done. Every job's episode starts from a reset seeded with
+the job's seed, as the core evaluators do, so results depend on (seed, iteration, theta)
+only: for gym-backed envs through ``reset(seed=...)`` (a list for a vector env,
+``list_of_kwargs`` for ``SerialEnv``/``ParallelEnv``); for other envs (dm-control) through
+``set_seed`` before each chunk's reset -- exact per job for an unbatched env, one seed per
+chunk for a batched one (common random numbers are then not imposed, and a warning says so).
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
+from torchrl.envs.libs.gym import GymWrapper
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from pg_ext.core.population import (
+    EvaluationError,
+    JobResult,
+    Normalizer,
+    Population,
+    PopulationResult,
+    assemble,
+    make_jobs,
+)
+from pg_ext.core.score import ParamLayout, policy_parameters
+from pg_ext.core.searchers import CEMConfig, CEMSearcher, LSRSConfig, LSRSSearcher
+
+__all__ = ["CEM", "LSRS", "make_batched_env"]
+
+
+# --------------------------------------------------------------------------------- envs
+
+
+def make_batched_env(task_id: str, num_envs: int, seed: int | None = None) -> EnvBase:
+    """``num_envs`` copies of a pg_ext task stepped together in this process, as one TorchRL env.
+
+    A :class:`~torchrl.envs.GymWrapper` around gymnasium's ``SyncVectorEnv`` of
+    :func:`pg_ext.envs.make_gym_env` (autoreset disabled: TorchRL resets done sub-envs),
+    with ``DoubleToFloat`` and a ``StepCounter`` at the task's horizon, the transforms of
+    :func:`pg_ext.envs.make_torchrl_env`. Cheaper per step than a ``SerialEnv`` of
+    ``make_torchrl_env`` copies for small simulators (one TorchRL call steps them all),
+    and every sub-env can be reset with its own seed.
+
+    :param task_id: a registered id, see :func:`pg_ext.envs.list_tasks`
+    :param num_envs: number of copies (the env's batch size)
+    :param seed: seed of the first reset (sub-env i gets ``seed + i``)
+    """
+    import gymnasium as gym
+    from torchrl.envs import Compose, DoubleToFloat, StepCounter
+
+    from pg_ext.envs import get_task, make_gym_env
+
+    spec = get_task(task_id)
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+    vec = gym.vector.SyncVectorEnv([functools.partial(make_gym_env, task_id) for _ in range(num_envs)],
+                                   autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    env = TransformedEnv(GymWrapper(vec), Compose(DoubleToFloat(), StepCounter(max_steps=spec.horizon)))
+    if seed is not None:
+        env.reset(seed=[int(seed) + i for i in range(num_envs)])
+    return env
+
+
+def _base_env(env: EnvBase) -> EnvBase:
+    while isinstance(env, TransformedEnv):
+        env = env.base_env
+    return env
+
+
+def _env_name(env: EnvBase) -> str:
+    base = _base_env(env)
+    if isinstance(base, BatchedEnvBase):  # its workers may not be started: do not probe them
+        return f"{type(base).__name__}({base.num_workers})"
+    for attr in ("env_name", "_env_name"):
+        try:
+            name = getattr(base, attr, None)
+        except Exception:  # noqa: BLE001 - a name for messages only
+            name = None
+        if isinstance(name, str):
+            return name
+    spec = getattr(getattr(base, "_env", None), "spec", None)
+    if getattr(spec, "id", None):
+        return spec.id
+    return type(base).__name__
+
+
+class _SeededReset:
+    """Reset every sub-env of a TorchRL env with its own seed, where the env allows it (see the module doc)."""
+
+    def __init__(self, env: EnvBase, n_envs: int):
+        self.env = env
+        self.n_envs = n_envs
+        base = _base_env(env)
+        if isinstance(base, GymWrapper):
+            self.mode = "seed"
+        elif isinstance(base, BatchedEnvBase):
+            self.mode = "list_of_kwargs"  # tried once; falls back to set_seed
+        else:
+            self.mode = "set_seed"
+        self._checked = self.mode != "list_of_kwargs"
+
+    @property
+    def per_job(self) -> bool:
+        """Whether each sub-env gets exactly its job's seed."""
+        return self.mode != "set_seed" or self.n_envs == 1
+
+    def __call__(self, seeds: list[int]) -> TensorDictBase:
+        env, batched = self.env, self.env.batch_dims > 0
+        if self.mode == "seed":
+            return env.reset(seed=seeds if batched else seeds[0])
+        if self.mode == "list_of_kwargs":
+            try:
+                td = env.reset(list_of_kwargs=[{"seed": s} for s in seeds])
+                self._checked = True
+                return td
+            except Exception as err:  # noqa: BLE001 - the sub-envs' reset takes no seed: fall back, once
+                if self._checked:
+                    raise
+                warnings.warn(f"the sub-envs of {type(_base_env(env)).__name__} do not take reset(seed=...) "
+                              f"({err!r}); seeding each chunk of the population with set_seed instead")
+                self.mode = "set_seed"
+                self._checked = True
+        env.set_seed(int(seeds[0]))
+        return env.reset()
+
+
+# --------------------------------------------------------------------------------- the policy, batched
+
+
+class _BatchedPolicy:
+    """The user's policy with a flat parameter vector per sub-env, evaluated with one vmapped call per step.
+
+    The flat vector is the policy's trainable parameters in ``named_parameters`` order
+    (:class:`pg_ext.core.score.ParamLayout` of :func:`pg_ext.core.score.policy_parameters`).
+    """
+
+    def __init__(self, policy: TensorDictModuleBase):
+        self.policy = policy
+        params = policy_parameters(policy)
+        if not params:
+            raise ValueError(f"the policy {type(policy).__name__} has no trainable parameters to search over")
+        self.layout = ParamLayout.of(params)
+        self._template = TensorDict.from_module(policy).detach().flatten_keys(".")
+        missing = set(self.layout.names) - set(self._template.keys())
+        if missing:
+            raise ValueError(f"parameters {sorted(missing)} of the policy are not found by TensorDict.from_module")
+        self.dtype = next(iter(params.values())).dtype
+        self._vmapped = torch.vmap(self._call, (0, 0))
+
+    def _call(self, params: TensorDictBase, td: TensorDictBase) -> TensorDictBase:
+        with params.to_module(self.policy):
+            return self.policy(td)
+
+    def flat(self) -> np.ndarray:
+        """The policy's current parameters as one float64 vector."""
+        return self.layout.flatten(policy_parameters(self.policy)).double().cpu().numpy()
+
+    @torch.no_grad()
+    def write(self, theta: np.ndarray) -> None:
+        """Copy a flat vector into the policy's parameters (the trained policy is the user's module)."""
+        named = dict(self.policy.named_parameters())
+        for name, value in self.layout.unflatten(torch.as_tensor(theta)).items():
+            named[name].copy_(value.to(named[name]))
+
+    def stacked(self, rows: np.ndarray) -> TensorDictBase:
+        """A ``(B, ...)`` parameter TensorDict for ``rows`` (B, p)."""
+        flat = torch.as_tensor(rows, dtype=self.dtype)
+        td = self._template.expand(flat.shape[0]).clone()
+        for name, value in self.layout.unflatten(flat).items():
+            td.set(name, value.to(td.get(name).dtype))
+        return td.unflatten_keys(".")
+
+    def __call__(self, params: TensorDictBase, td: TensorDictBase, batched: bool) -> TensorDictBase:
+        if batched:
+            return self._vmapped(params, td)
+        with params[0].to_module(self.policy):
+            return self.policy(td)
+
+
+# --------------------------------------------------------------------------------- the shared driver
+
+
+class _PopulationSearch:
+    """What :class:`CEM` and :class:`LSRS` share: rollouts on the env, the train loop, logging, checkpoints."""
+
+    _algo_name = "population search"
+
+    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, seed: int, observation_key: NestedKey,
+                 max_episode_steps: int | None, zero_policy: bool, logger, log_interval: int, progress_bar: bool,
+                 task: str | None):
+        name = type(self).__name__
+        if not isinstance(policy, TensorDictModuleBase):
+            raise ValueError(f"{name} needs a TensorDictModule policy (reading the observation, writing the action); "
+                             f"got {type(policy).__name__}")
+        if not isinstance(env, EnvBase):
+            raise ValueError(f"{name} needs a TorchRL EnvBase; got {type(env).__name__}")
+        if env.batch_dims > 1:
+            raise ValueError(f"{name} needs an unbatched env or one batch dimension; got batch_size {tuple(env.batch_size)}")
+        if observation_key not in env.observation_spec.keys(True):
+            raise ValueError(f"{name}: the env has no observation {observation_key!r}; it has "
+                             f"{list(env.observation_spec.keys(True, True))}")
+        if env.action_key not in policy.out_keys:
+            raise ValueError(f"{name}: the policy writes {policy.out_keys}, not the env's action key {env.action_key!r}")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1; got {max_episode_steps}")
+        self.policy = policy
+        self.env = env
+        self.seed = int(seed)
+        self.observation_key = observation_key
+        self.max_episode_steps = max_episode_steps
+        self.logger = logger
+        self.log_interval = int(log_interval)
+        self.progress_bar = progress_bar
+        self.task = task or _env_name(env)
+        self.n_envs = int(env.batch_size.numel())
+        self._batched = env.batch_dims > 0
+        obs_shape = env.observation_spec[observation_key].shape[env.batch_dims:]
+        self.obs_dim = int(torch.Size(obs_shape).numel())
+        self._action_spec = env.full_action_spec[env.action_key]
+        self._done_key = "done" if "done" in env.done_keys else env.done_keys[0]
+        self._policy = _BatchedPolicy(policy)
+        theta = np.zeros(self._policy.layout.size) if zero_policy else self._policy.flat()
+        self.searcher = self._make_searcher(theta, self.obs_dim, self.seed)
+        self._reset = _SeededReset(env, self.n_envs)
+        self.collected_frames = 0
+        self.last_result: PopulationResult | None = None
+        self._warned_crn = False
+        self._policy.write(self.solution)
+
+    # -- subclass hooks
+
+    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
+        raise NotImplementedError
+
+    @property
+    def solution(self) -> np.ndarray:
+        """The current solution as a flat vector: LSRS's theta, CEM's mean."""
+        raise NotImplementedError
+
+    # -- rollouts
+
+    def _rollout(self, rows: np.ndarray, seeds: list[int], normalizer: Normalizer | None, jobs) -> list[tuple]:
+        """One chunk: sub-env i runs one episode with parameters ``rows[i]``; returns per-job sums."""
+        env, B, key = self.env, self.n_envs, self.observation_key
+        params = self._policy.stacked(rows)
+        td = self._reset(seeds)
+        alive = torch.zeros(B, dtype=torch.bool)
+        alive[: len(jobs)] = True
+        ret = torch.zeros(B, dtype=torch.float64)
+        length = torch.zeros(B, dtype=torch.int64)
+        obs_sum = torch.zeros(B, self.obs_dim, dtype=torch.float64)
+        obs_sumsq = torch.zeros(B, self.obs_dim, dtype=torch.float64)
+        mean = std = None
+        if normalizer is not None:
+            mean = torch.as_tensor(normalizer.mean)
+            std = torch.as_tensor(normalizer.std)
+        step = 0
+        in_keys = list(self.policy.in_keys)
+        while True:
+            obs = td.get(key)
+            x = obs.reshape(B, -1).double()
+            bad = alive & ~torch.isfinite(x).all(-1)
+            if bool(bad.any()):
+                i = int(torch.nonzero(bad)[0])
+                raise EvaluationError(f"{self.task}: non-finite observation at step {step} of candidate "
+                                      f"{jobs[i].candidate} (seed {jobs[i].seed})")
+            a = alive.to(x.dtype)[:, None]
+            obs_sum += x * a
+            obs_sumsq += x * x * a
+            policy_td = td.select(*in_keys, strict=False)
+            if mean is not None:
+                policy_td.set(key, ((x - mean) / std).to(obs.dtype).reshape(obs.shape))
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                out = self._policy(params, policy_td, self._batched)
+            action = out.get(self.env.action_key)
+            td.set(self.env.action_key, self._action_spec.project(action))
+            td, td_next = env.step_and_maybe_reset(td)
+            nxt = td.get("next")
+            r = nxt.get(self.env.reward_key).reshape(B, -1).sum(-1).double()
+            bad = alive & ~torch.isfinite(r)
+            if bool(bad.any()):
+                i = int(torch.nonzero(bad)[0])
+                raise EvaluationError(f"{self.task}: non-finite reward {float(r[i])} at step {step} of candidate "
+                                      f"{jobs[i].candidate} (seed {jobs[i].seed})")
+            ret += torch.where(alive, r, torch.zeros_like(r))
+            length += alive.long()
+            done = nxt.get(self._done_key).reshape(B, -1).any(-1)
+            alive &= ~done
+            step += 1
+            if self.max_episode_steps is not None and step >= self.max_episode_steps:
+                alive[:] = False
+            if not bool(alive.any()):
+                break
+            td = td_next
+        return [(float(ret[i]), int(length[i]), obs_sum[i].numpy(), obs_sumsq[i].numpy()) for i in range(len(jobs))]
+
+    def evaluate(self, population: Population, seeds: np.ndarray, normalizer: Normalizer | None = None,
+                 reward_offset: float = 0.0) -> PopulationResult:
+        """Roll out every (candidate, episode) job of ``population`` on the env, ``n_envs`` at a time."""
+        seeds = np.asarray(seeds)
+        n_cand, episodes = len(population.candidates), seeds.shape[1]
+        jobs = make_jobs(n_cand, episodes, seeds)
+        params = population.parameters()
+        if not self._reset.per_job and not self._warned_crn and getattr(self.searcher.config, "common_random_numbers",
+                                                                          False):
+            warnings.warn(f"{type(self).__name__}: this batched env is seeded per chunk (set_seed), not per episode; "
+                          "common random numbers are not imposed")
+            self._warned_crn = True
+        results: list[JobResult] = []
+        for start in range(0, len(jobs), self.n_envs):
+            chunk = jobs[start:start + self.n_envs]
+            rows = params[[j.candidate for j in chunk]]
+            chunk_seeds = [j.seed for j in chunk]
+            if len(chunk) < self.n_envs:  # idle sub-envs: the first job's parameters and seed, not counted
+                pad = self.n_envs - len(chunk)
+                rows = np.concatenate([rows, np.repeat(rows[:1], pad, axis=0)])
+                chunk_seeds += [chunk_seeds[0]] * pad
+            for job, (raw, n, s, ss) in zip(chunk, self._rollout(rows, chunk_seeds, normalizer, chunk)):
+                results.append(JobResult(job, raw, raw + reward_offset * n, n, s, ss))
+        return assemble(results, n_cand, episodes, self.obs_dim)
+
+    # -- training
+
+    def iteration(self) -> dict[str, float]:
+        """One population: ask, roll out, tell; the policy module then holds the new solution."""
+        population, seeds = self.searcher.ask()
+        result = self.evaluate(population, seeds, self.searcher.normalizer(), self.searcher.config.reward_offset)
+        info = self.searcher.tell(result)
+        self.collected_frames += result.timesteps
+        self._policy.write(self.solution)
+        info = {**info, "return_std": float(result.returns.std()),
+                "episode_return_mean": float(result.episode_returns.mean()),
+                "episode_length_mean": float(result.lengths.mean()), "iteration": self.searcher.iteration}
+        self.last_result = result
+        return info
+
+    def train(self, total_frames: int) -> TensorDictModuleBase:
+        """Search until ``collected_frames`` reaches ``total_frames`` (finishing the population in progress).
+
+        Frames are counted as TorchRL's trainers count them, across calls and
+        checkpoints: a run restored with :meth:`load_state_dict` continues to the same
+        ``total_frames``. Logs ``train/*`` scalars to the logger every ``log_interval``
+        iterations and advances a tqdm bar when ``progress_bar``.
+
+        :return: the policy module passed in, holding the trained parameters
+        """
+        pbar = None
+        if self.progress_bar:
+            from tqdm.auto import tqdm
+
+            pbar = tqdm(total=total_frames, initial=min(self.collected_frames, total_frames), desc=type(self).__name__)
+        t0, f0 = time.perf_counter(), self.collected_frames
+        try:
+            while self.collected_frames < total_frames:
+                before = self.collected_frames
+                info = self.iteration()
+                if self.logger is not None and self.searcher.iteration % self.log_interval == 0:
+                    fps = (self.collected_frames - f0) / max(time.perf_counter() - t0, 1e-9)
+                    for k, v in {**info, "fps": fps}.items():
+                        self.logger.log_scalar(f"train/{k}", float(v), step=self.collected_frames)
+                if pbar is not None:
+                    pbar.update(min(self.collected_frames, total_frames) - min(before, total_frames))
+                    pbar.set_description(f"{type(self).__name__} return {info['return_mean']:.4g}")
+        finally:
+            if pbar is not None:
+                pbar.close()
+        return self.policy
+
+    # -- observation normalisation
+
+    def observation_norm(self):
+        """The normalisation the policy was searched with, as a TorchRL ``ObservationNorm`` (None when off).
+
+        With ``normalize_observations=True`` the searched policy reads (x - mu) / sigma
+        (ARS V2); put this transform in front of it to act, e.g.
+        ``TransformedEnv(env, search.observation_norm())``.
+        """
+        normalizer = self.searcher.normalizer()
+        if normalizer is None:
+            return None
+        from torchrl.envs import ObservationNorm
+
+        dtype = self.env.observation_spec[self.observation_key].dtype
+        shape = self.env.observation_spec[self.observation_key].shape[self.env.batch_dims:]
+        return ObservationNorm(loc=torch.as_tensor(normalizer.mean, dtype=dtype).reshape(shape),
+                               scale=torch.as_tensor(normalizer.std, dtype=dtype).reshape(shape),
+                               in_keys=[self.observation_key], standard_normal=True)
+
+    # -- checkpoints
+
+    def state_dict(self) -> dict[str, Any]:
+        """The search state as tensors and Python scalars (``torch.save`` / ``torch.load(weights_only=True)`` safe)."""
+        return {"searcher": _to_torch(self.searcher.state_dict()), "collected_frames": int(self.collected_frames),
+                "algorithm": type(self).__name__}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; the policy module gets the restored solution."""
+        if state.get("algorithm", type(self).__name__) != type(self).__name__:
+            raise ValueError(f"this is a {state['algorithm']} state, not a {type(self).__name__} one")
+        self.searcher.load_state_dict(_to_numpy(state["searcher"]))
+        self.collected_frames = int(state["collected_frames"])
+        self._policy.write(self.solution)
+
+
+def _to_torch(x):
+    if isinstance(x, dict):
+        return {k: _to_torch(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x.copy())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _to_numpy(x):
+    if isinstance(x, dict):
+        return {k: _to_numpy(v) for k, v in x.items()}
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return x
+
+
+_COMMON_DOC = """
+    :param policy: a ``TensorDictModule`` reading the observation and writing the env's
+        action key (a deterministic module, or a ``ProbabilisticActor``, which acts with its
+        deterministic mode during the search); its trainable parameters, in
+        ``named_parameters`` order, are the searched vector, and it holds the current
+        solution after every iteration (so after :meth:`train` it is the trained policy)
+    :param env: a TorchRL ``EnvBase``, unbatched or with one batch dimension; the population
+        runs ``env.batch_size.numel()`` candidates at a time (see :mod:`pg_ext.torchrl.search`)
+    :param seed: seed of the search (directions, samples, env seeds)
+    :param observation_key: the observation the statistics (and normalisation) are about
+    :param max_episode_steps: cut episodes here (None: when the env says done, e.g. its StepCounter)
+    :param zero_policy: start from theta = 0 instead of the policy's initial parameters
+    :param logger: a TorchRL ``Logger`` (e.g. ``CSVLogger``); ``train/*`` scalars at step ``collected_frames``
+    :param log_interval: iterations between two logger writes
+    :param progress_bar: show a tqdm progress bar in :meth:`train`
+    :param task: a name for error messages (default: the env's)
+"""
+
+
+class LSRS(_PopulationSearch):
+    """Least-squares random search on a TorchRL env: section 8.2's gradient of (8.6), with ARS's refinements.
+
+    Each iteration rolls out theta perturbed along Gaussian directions (antithetic pairs
+    theta +/- sigma delta) and steps along the gradient estimated from the returns, by
+    :class:`pg_ext.core.searchers.LSRSSearcher` (ARS's update, the least-squares solution
+    of (8.6), or central differences along each coordinate). Mania, Guy & Recht 2018,
+    https://arxiv.org/abs/1803.07055.
+
+    :param n_directions: perturbation directions per iteration (population 2 x that, antithetic)
+    :param noise_std: perturbation scale sigma
+    :param step_size: step size alpha
+    :param n_top: directions kept for the update (ARS's b); None keeps all
+    :param antithetic: evaluate theta +/- sigma delta (False: one-sided (8.6), with theta rolled out too)
+    :param directions: ``"gaussian"`` or ``"coordinate"`` (central differences, 2 p candidates)
+    :param update: ``"ars"`` or ``"least_squares"``
+    :param scale_by_return_std: divide the step by the std of the returns used (ARS)
+    :param normalize_observations: the policy reads (x - mu) / sigma with the statistics of
+        all states seen before the iteration (ARS V2); see :meth:`observation_norm`
+    :param common_random_numbers: roll theta + xi and theta - xi out under the same env seed
+    :param episodes_per_candidate: episodes averaged per candidate
+    :param reward_offset: added to every reward in the search objective (ARS's alive-bonus offset)
+    """ + _COMMON_DOC
+
+    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, n_directions: int = 8, noise_std: float = 0.03,
+                 step_size: float = 0.02, n_top: int | None = None, antithetic: bool = True,
+                 directions: str = "gaussian", update: str = "ars", scale_by_return_std: bool = True,
+                 normalize_observations: bool = False, common_random_numbers: bool = False,
+                 episodes_per_candidate: int = 1, reward_offset: float = 0.0, seed: int = 0,
+                 observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
+                 zero_policy: bool = False, logger=None, log_interval: int = 1, progress_bar: bool = True,
+                 task: str | None = None):
+        self.config = LSRSConfig(n_directions=n_directions, noise_std=noise_std, step_size=step_size, n_top=n_top,
+                                 antithetic=antithetic, directions=directions, update=update,
+                                 scale_by_return_std=scale_by_return_std,
+                                 normalize_observations=normalize_observations,
+                                 common_random_numbers=common_random_numbers,
+                                 episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset)
+        super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
+                         zero_policy=zero_policy, logger=logger, log_interval=log_interval,
+                         progress_bar=progress_bar, task=task)
+
+    def _make_searcher(self, theta, obs_dim, seed):
+        return LSRSSearcher(theta, obs_dim, self.config, seed=seed)
+
+    @property
+    def solution(self) -> np.ndarray:
+        return self.searcher.theta
+
+
+class CEM(_PopulationSearch):
+    """The cross-entropy method on a TorchRL env, (8.7), in its two forms.
+
+    Samples theta^i = mean + std * delta_i. With ``elite="improvement"`` the new mean is
+    the mean of the samples whose return beats the current mean's (the chapter's rule,
+    (8.7)); with a fraction, the mean and diagonal std of the elite fraction, plus the
+    noisy-CEM extra variance. The math is :class:`pg_ext.core.searchers.CEMSearcher`'s.
+
+    :param population_size: samples per iteration
+    :param init_std: initial (and, for ``"improvement"``, constant) std of the samples
+    :param elite: ``"improvement"`` or the elite fraction in (0, 1]
+    :param extra_noise: noisy-CEM's extra variance Z_0
+    :param extra_noise_decay: its decay per iteration
+    :param extra_noise_schedule: ``"linear"`` or another schedule of :func:`pg_ext.core.search.extra_noise_schedule`
+    :param normalize_observations: as :class:`LSRS`'s
+    :param episodes_per_candidate: episodes averaged per sample
+    :param reward_offset: added to every reward in the search objective
+    """ + _COMMON_DOC
+
+    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, population_size: int = 16,
+                 init_std: float = 0.5, elite: str | float = 0.25, extra_noise: float = 0.0,
+                 extra_noise_decay: float = 0.0, extra_noise_schedule: str = "linear",
+                 normalize_observations: bool = False, episodes_per_candidate: int = 1, reward_offset: float = 0.0,
+                 seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
+                 zero_policy: bool = False, logger=None, log_interval: int = 1, progress_bar: bool = True,
+                 task: str | None = None):
+        self.config = CEMConfig(population_size=population_size, init_std=init_std, elite=elite,
+                                extra_noise=extra_noise, extra_noise_decay=extra_noise_decay,
+                                extra_noise_schedule=extra_noise_schedule,
+                                normalize_observations=normalize_observations,
+                                episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset)
+        super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
+                         zero_policy=zero_policy, logger=logger, log_interval=log_interval,
+                         progress_bar=progress_bar, task=task)
+
+    def _make_searcher(self, theta, obs_dim, seed):
+        return CEMSearcher(theta, obs_dim, self.config, seed=seed)
+
+    @property
+    def solution(self) -> np.ndarray:
+        return self.searcher.mean
