@@ -251,6 +251,88 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, hp)
 
 
+def _linear_policy_module(env):
+    """A TensorDictModule u = W x (no bias), the LinearPolicy of the search methods."""
+    import torch
+    from tensordict.nn import TensorDictModule
+
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.action_spec.shape[-1]
+    return TensorDictModule(torch.nn.Linear(obs_dim, act_dim, bias=False), in_keys=["observation"],
+                            out_keys=["action"])
+
+
+def run_torchrl_search(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    """pg_ext.torchrl's LSRS or CEM: ``train`` up to each evaluation point, then evaluate."""
+    import torch
+    from torchrl.envs import TransformedEnv
+
+    from pg_ext.envs import make_torchrl_env
+    from pg_ext.torchrl import CEM, LSRS, make_batched_env
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    hp = hyperparameters(algorithm, task_id)
+    n_envs = int(hp.pop("n_envs", 8))
+    env = make_batched_env(task_id, n_envs, seed=seed)
+    policy = _linear_policy_module(env)
+    cls = LSRS if algorithm == "torchrl/LSRS" else CEM
+    search = cls(policy, env, seed=seed, zero_policy=True, progress_bar=False, task=task_id, **hp)
+    eval_base = make_torchrl_env(task_id, seed=seed + 10_000)
+    curve: list[tuple[int, float]] = []
+    timers = {"train": 0.0, "eval": 0.0}
+
+    def evaluate(episodes: int) -> tuple[float, float]:
+        start = time.perf_counter()
+        norm = search.observation_norm()
+        eval_env = TransformedEnv(eval_base, norm) if norm is not None else eval_base
+        out = torchrl_evaluate(eval_env, policy, episodes, seed + 10_000)
+        timers["eval"] += time.perf_counter() - start
+        return out
+
+    curve.append((0, evaluate(schedule.episodes)[0]))
+    target = 0
+    while search.collected_frames < budget:
+        target = min(budget, target + schedule.every)
+        start = time.perf_counter()
+        search.train(target)
+        timers["train"] += time.perf_counter() - start
+        curve.append((int(search.collected_frames), evaluate(schedule.episodes)[0]))
+    final_mean, final_std = evaluate(schedule.final_episodes)
+    curve.append((int(search.collected_frames), final_mean))
+    return RunOutcome(curve, final_mean, final_std, int(search.collected_frames), timers["train"], timers["eval"],
+                      {**hp, "n_envs": n_envs})
+
+
+def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    """pg_ext.torchrl's PGTrainer or QVACTrainer, built with their ``from_env``."""
+    import torch
+    from torchrl.modules import MLP, ValueOperator
+
+    from pg_ext.envs import make_torchrl_env
+    from pg_ext.torchrl import PGTrainer, QVACTrainer, make_batched_env
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    hp = hyperparameters(algorithm, task_id)
+    hidden = list(hp.pop("hidden", [64, 64]))
+    n_envs = int(hp.pop("n_envs", 1))
+    env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
+    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
+    actor, critic = _torchrl_actor_critic(env, hidden)
+    common = dict(total_frames=budget, progress_bar=False, seed=seed, enable_logging=False)
+    if algorithm == "torchrl/PG":
+        trainer = PGTrainer.from_env(env, actor=actor, critic=None, **common, **hp)
+    else:
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        act_dim = env.action_spec.shape[-1]
+        qvalue = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=hidden,
+                                   activation_class=torch.nn.Tanh), in_keys=["observation", "action"],
+                               out_keys=["state_action_value"])
+        trainer = QVACTrainer.from_env(env, actor=actor, qvalue=qvalue, value=critic, **common, **hp)
+    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, {**hp, "n_envs": n_envs, "hidden": hidden})
+
+
 # --------------------------------------------------------------------------------------
 # The random-action floor
 # --------------------------------------------------------------------------------------
@@ -281,6 +363,10 @@ RUNNERS: dict[str, Callable[..., RunOutcome]] = {
     **{name: run_sb3 for name in _SB3_CLASSES},
     "torchrl/PPO": run_torchrl_ppo,
     "torchrl/A2C": run_torchrl_a2c,
+    "torchrl/LSRS": run_torchrl_search,
+    "torchrl/CEM": run_torchrl_search,
+    "torchrl/PG": run_torchrl_pg_qvac,
+    "torchrl/QVAC": run_torchrl_pg_qvac,
     "random": run_random,
 }
 

@@ -240,7 +240,7 @@ def test_pg_argument_errors():
         PGLoss(actor, _value(), baseline="value", form="whole")
     with pytest.raises(ValueError, match="probabilistic actor"):
         PGLoss(TensorDictModule(nn.Linear(3, 2), ["observation"], ["action"]))
-    with pytest.raises(NotImplementedError, match="value estimator"):
+    with pytest.raises(ValueError, match="value estimator"):
         PGLoss(actor).make_value_estimator("GAE")
     loss = PGLoss(actor).make_value_estimator(gamma=0.5)
     assert loss.gamma == 0.5

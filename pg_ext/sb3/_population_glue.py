@@ -38,6 +38,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from abc import abstractmethod
 from typing import Any, Callable, ClassVar
 
 import gymnasium as gym
@@ -45,7 +46,12 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    ConvertCallback,
+    ProgressBarCallback,
+)
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
@@ -339,22 +345,24 @@ class PopulationAlgorithm(BaseAlgorithm):
 
     # ---- model -----------------------------------------------------------------------
 
+    @abstractmethod
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
-        raise NotImplementedError
+        """The core searcher (``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
 
+    @abstractmethod
     def _solution(self) -> np.ndarray:
         """The current solution: LSRS's theta, CEM's mean."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _set_solution(self, theta: np.ndarray) -> None:
         """Move the search to ``theta`` (after ``set_parameters``)."""
-        raise NotImplementedError
 
     def _before_ask(self) -> None:
         """Refresh scheduled hyperparameters (a function of ``_current_progress_remaining``)."""
 
+    @abstractmethod
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
-        raise NotImplementedError
+        """Log one population's ``train/*`` keys."""
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()

@@ -304,7 +304,7 @@ def _gamma_hyperparameter(loss: LossModule, value_type, hyperparams: dict) -> Lo
     """
     name = type(loss).__name__
     if value_type is not None:
-        raise NotImplementedError(
+        raise ValueError(
             f"{name} does not use a TorchRL value estimator ({value_type}): its advantage is the chapter's "
             "estimate from pg_ext.core; only make_value_estimator(gamma=...) is supported")
     unknown = set(hyperparams) - {"gamma", "device"}

@@ -35,6 +35,7 @@ from __future__ import annotations
 import functools
 import time
 import warnings
+from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
@@ -214,7 +215,7 @@ class _BatchedPolicy:
 # --------------------------------------------------------------------------------- the shared driver
 
 
-class _PopulationSearch:
+class _PopulationSearch(ABC):
     """What :class:`CEM` and :class:`LSRS` share: rollouts on the env, the train loop, logging, checkpoints."""
 
     _algo_name = "population search"
@@ -263,13 +264,14 @@ class _PopulationSearch:
 
     # -- subclass hooks
 
+    @abstractmethod
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
-        raise NotImplementedError
+        """The core searcher (``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
 
     @property
+    @abstractmethod
     def solution(self) -> np.ndarray:
         """The current solution as a flat vector: LSRS's theta, CEM's mean."""
-        raise NotImplementedError
 
     # -- rollouts
 

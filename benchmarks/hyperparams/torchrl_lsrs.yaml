@@ -1,0 +1,16 @@
+# pg_ext LSRS through its TorchRL class (a linear TensorDictModule on a batched env of
+# n_envs copies). The same ARS settings as sb3_lsrs.yaml.
+algorithm: torchrl/LSRS
+default:
+  n_envs: 8
+  n_directions: 8
+  n_top: 4
+  step_size: 0.02
+  noise_std: 0.03
+  normalize_observations: true
+tasks:
+  mujoco/HalfCheetah-v5: {n_directions: 32, n_top: 4, step_size: 0.02, noise_std: 0.03}
+  mujoco/Hopper-v5: {n_directions: 8, n_top: 4, step_size: 0.01, noise_std: 0.025, reward_offset: -1.0}
+  mujoco/Walker2d-v5: {n_directions: 40, n_top: 30, step_size: 0.03, noise_std: 0.025, reward_offset: -1.0}
+  mujoco/Swimmer-v5: {n_directions: 1, n_top: 1, step_size: 0.02, noise_std: 0.01, normalize_observations: false}
+  classic/Pendulum-v1: {n_directions: 8, n_top: 4, step_size: 0.02, noise_std: 0.05}
