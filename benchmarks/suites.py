@@ -47,8 +47,10 @@ QUICK = Suite(
     algorithms=["random", *BUILTINS, *OURS_SB3, *OURS_TORCHRL],
     tasks=["classic/Pendulum-v1", "dmc/cartpole-swingup", "mujoco/Swimmer-v5"],
     seeds=2,
-    budgets={"classic/Pendulum-v1": 6_000, "*": 8_000},
-    evaluations=2,
+    # a smoke comparison: budgets far below what any method needs to converge, sized so the
+    # whole suite (96 runs) finishes in under 10 minutes on 2 cores
+    budgets={"classic/Pendulum-v1": 4_000, "*": 5_000},
+    evaluations=1,  # the curve is the start and the end
     eval_episodes=1,
     final_episodes=2,
 )
