@@ -64,3 +64,16 @@ def test_hyperparameters_merge_defaults_with_task_values():
     assert hp["policy"] == "MlpPolicy" and hp["normalize"] is True and hp["n_steps"] == 512
     assert hyperparameters("sb3/PPO", "lqr/dean") == {"policy": "MlpPolicy", "n_envs": 1, "normalize": False}
     assert hyperparameters("sb3/PG-mean", "lqr/dean")["policy"] == "MlpPolicy"
+
+
+def test_the_main_job_starts_from_the_root_of_a_clone():
+    """``python -m benchmarks`` from the repository root, as the README runs it (here: --list)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "benchmarks", "--list"], cwd=root, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "sb3/LSRS" in done.stdout and "torchrl/QVAC" in done.stdout and "suite quick: 96 runs" in done.stdout
