@@ -413,16 +413,17 @@ def test_lsrs_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
     np.testing.assert_allclose(lin.weight.detach().double().numpy().ravel(), lsrs.searcher.theta, rtol=1e-6)
 
 
-def test_cem_reaches_thirty_percent_of_the_optimal_lqr_cost(lqr32):
-    """lqr/dean, batched env of 32, elite rule: 32 samples, elite 0.25, init std 0.03, Z_0 1e-5, one
-    episode per sample. 10% is not reached reliably in a short run (one noisy episode per
-    sample; the cost wanders 1.03-1.2 x optimal from 10 populations on), so the margin is 30%.
-    Budget 80k frames (25 populations); measured 1.12 x optimal (seed 0; seeds 1-3: 1.28, 1.05, 1.08), 6-10 s."""
+def test_cem_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
+    """lqr/dean, batched env of 32, elite rule: 16 samples, elite 0.25, init std 0.03, Z_0 1e-5, one
+    episode per sample, common random numbers (every sample of a population under the same env
+    seeds: without them one noisy episode per sample ranks noise draws, and the cost wanders
+    1.03-1.3 x optimal). Budget 96k frames (60 populations); measured 1.004 x optimal (seed 0;
+    seeds 1-3: 1.034, 1.025, 1.014), 15 s on a loaded 2-core machine."""
     policy, lin = _linear_policy()
-    cem = CEM(policy, lqr32, population_size=32, init_std=0.03, elite=0.25, extra_noise=1e-5,
-              extra_noise_decay=1e-7, seed=0, progress_bar=False)
-    cem.train(80_000)
-    assert _cost(lin) < 1.30 * OPTIMAL_COST
+    cem = CEM(policy, lqr32, population_size=16, init_std=0.03, elite=0.25, extra_noise=1e-5,
+              extra_noise_decay=1e-7, common_random_numbers=True, seed=0, progress_bar=False)
+    cem.train(96_000)
+    assert _cost(lin) < 1.10 * OPTIMAL_COST
     np.testing.assert_allclose(lin.weight.detach().double().numpy().ravel(), cem.searcher.mean, rtol=1e-6)
 
 

@@ -540,6 +540,8 @@ class CEM(_PopulationSearch):
     :param extra_noise_decay: its decay per iteration
     :param extra_noise_schedule: ``"linear"`` or another schedule of :func:`pg_ext.core.search.extra_noise_schedule`
     :param normalize_observations: as :class:`LSRS`'s
+    :param common_random_numbers: roll every sample of a population out under the same env
+        seeds, so the ranking compares policies rather than noise draws
     :param episodes_per_candidate: episodes averaged per sample
     :param reward_offset: added to every reward in the search objective
     """ + _COMMON_DOC
@@ -547,7 +549,8 @@ class CEM(_PopulationSearch):
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, population_size: int = 16,
                  init_std: float = 0.5, elite: str | float = 0.25, extra_noise: float = 0.0,
                  extra_noise_decay: float = 0.0, extra_noise_schedule: str = "linear",
-                 normalize_observations: bool = False, episodes_per_candidate: int = 1, reward_offset: float = 0.0,
+                 normalize_observations: bool = False, common_random_numbers: bool = False,
+                 episodes_per_candidate: int = 1, reward_offset: float = 0.0,
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
                  zero_policy: bool = False, logger=None, log_interval: int = 1, progress_bar: bool = True,
                  task: str | None = None):
@@ -555,6 +558,7 @@ class CEM(_PopulationSearch):
                                 extra_noise=extra_noise, extra_noise_decay=extra_noise_decay,
                                 extra_noise_schedule=extra_noise_schedule,
                                 normalize_observations=normalize_observations,
+                                common_random_numbers=common_random_numbers,
                                 episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset)
         super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
                          zero_policy=zero_policy, logger=logger, log_interval=log_interval,
