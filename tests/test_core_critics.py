@@ -24,6 +24,7 @@ import torch
 from pg_ext.core.critics import (
     CRITIC_KINDS,
     advantage,
+    advantage_actor_loss,
     batch_next_actions,
     consistency_penalty,
     least_squares_fit,
@@ -242,3 +243,20 @@ def test_batch_next_actions_and_least_squares_fit():
     v = make_v_critic("quadratic", 2, dtype=F64)
     least_squares_fit(v, y, z)
     torch.testing.assert_close(v(z).detach(), y, rtol=1e-9, atol=1e-9)
+
+
+def test_advantage_actor_loss_is_the_masked_mean_of_minus_a_log_pi():
+    logp = torch.tensor([[-1.0, -2.0, -3.0], [-0.5, -1.5, -9.0]], requires_grad=True)
+    adv = torch.tensor([[2.0, -1.0, 4.0], [1.0, 3.0, 100.0]], requires_grad=True)
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    loss, mean, std = advantage_actor_loss(logp, adv, mask)
+    # -(2*-1 + -1*-2 + 4*-3 + 1*-0.5 + 3*-1.5) / 5 = -(-2 + 2 - 12 - 0.5 - 4.5) / 5 = 17 / 5
+    assert loss.item() == pytest.approx(17 / 5)
+    assert mean.item() == pytest.approx(9 / 5)
+    valid = torch.tensor([2.0, -1.0, 4.0, 1.0, 3.0])
+    assert std.item() == pytest.approx(valid.std(unbiased=False).item())
+    loss.backward()
+    assert adv.grad is None  # the advantages are constants for the actor
+    torch.testing.assert_close(logp.grad, -torch.where(mask, adv.detach(), torch.zeros(())) / 5)
+    normalized, _, _ = advantage_actor_loss(logp.detach(), adv, mask, normalize=True)
+    assert normalized.item() == pytest.approx(17 / 5 / std.item())

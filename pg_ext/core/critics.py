@@ -36,6 +36,7 @@ __all__ = [
     "VCritic",
     "make_q_critic",
     "make_v_critic",
+    "advantage_actor_loss",
     "linear_features",
     "quadratic_features",
     "batch_next_actions",
@@ -419,6 +420,29 @@ def least_squares_fit(critic: Critic, targets, obs, actions=None, *, mask=None, 
 def advantage(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Advantage a(x, u) = q(x, u) - v(x), (8.17)/(8.18): the weight of grad log u_theta in (8.17)."""
     return q_critic(obs, actions) - v_critic(obs)
+
+
+def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask: torch.Tensor | None = None,
+                         normalize: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The actor's surrogate of (8.17): -(1/N) sum over valid steps of a(x, u) log u_theta(u | x).
+
+    Its gradient is minus the sample estimate of (8.17), E_x E_u[a(x, u) grad log u_theta],
+    so a minimiser ascends J. The advantages are treated as constants (detached): the
+    critics are fitted by their own losses, not by the actor's. With ``normalize`` they
+    are divided by their std over the valid steps (a step-size choice, not part of (8.17)).
+
+    :return: ``(loss, advantage mean, advantage std)`` over the valid steps.
+    """
+    advantages = advantages.detach()
+    valid = torch.ones_like(advantages, dtype=torch.bool) if mask is None else mask.to(torch.bool)
+    weight = valid.to(advantages.dtype)
+    count = weight.sum().clamp(min=1)
+    mean = (advantages * weight).sum() / count
+    std = (((advantages - mean) ** 2 * weight).sum() / count).sqrt()
+    if normalize:
+        advantages = advantages / std.clamp(min=1e-8)
+    loss = -torch.where(valid, log_probs * advantages, torch.zeros_like(log_probs)).sum() / count
+    return loss, mean, std
 
 
 def consistency_penalty(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, sampled_actions: torch.Tensor, *,

@@ -29,7 +29,15 @@ from torch import nn
 from torch.func import functional_call
 from torchrl.objectives.common import LossModule
 
-from pg_ext.core.critics import TD_TARGETS, advantage, batch_next_actions, consistency_penalty, q_td_loss, v_td_loss
+from pg_ext.core.critics import (
+    TD_TARGETS,
+    advantage,
+    advantage_actor_loss,
+    batch_next_actions,
+    consistency_penalty,
+    q_td_loss,
+    v_td_loss,
+)
 from pg_ext.core.returns import discounted_return
 from pg_ext.core.score import (
     BASELINE_ESTIMATES,
@@ -775,19 +783,12 @@ class QVACLoss(LossModule):
         return out
 
     def _actor_losses(self, p: dict) -> dict:
-        mask = p["mask"]
         with torch.no_grad():
             adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
-            m = mask.to(adv.dtype)
-            cnt = m.sum().clamp(min=1)
-            mean = (adv * m).sum() / cnt
-            std = (((adv - mean) ** 2 * m).sum() / cnt).sqrt()
-            weight = adv / std.clamp(min=1e-8) if self.normalize_advantage else adv
         td = p["td"]
         dist = self.actor_network.get_dist(self._actor_td(td))
-        action = td.get(self.tensor_keys.action)
-        logp = _sum_to(dist.log_prob(action), td.batch_dims)
-        loss = -torch.where(mask, logp * weight, torch.zeros_like(logp)).sum() / cnt
+        logp = _sum_to(dist.log_prob(td.get(self.tensor_keys.action)), td.batch_dims)
+        loss, mean, std = advantage_actor_loss(logp, adv, p["mask"], normalize=self.normalize_advantage)
         return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
