@@ -21,6 +21,7 @@ and merged in job order, so they too do not depend on how the jobs were spread.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -666,10 +667,9 @@ class ProcessPoolEvaluator:
         return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
 
     def _send(self, w: int, item: WorkItem) -> None:
-        try:
+        # a dead worker shows itself in _receive, which names it and its jobs
+        with contextlib.suppress(BrokenPipeError, EOFError, OSError):
             self._workers[w][1].send(item)
-        except (BrokenPipeError, EOFError, OSError):
-            pass  # a dead worker shows itself in _receive
 
     def _receive(self, w: int, item: WorkItem, retried: bool = False) -> list[JobResult]:
         proc, conn = self._workers[w]

@@ -228,8 +228,8 @@ class LinearActorPolicy(ActorPolicy):
         # the actor-critic keyword ``net_arch`` may come as dict(vf=[...]) for the critics
         net_arch = kwargs.pop("net_arch", None)
         critic = net_arch if isinstance(net_arch, dict) else None
-        if kwargs.pop("ortho_init", False):
-            pass  # a linear controller starts at K = 0 whatever the request
+        # a linear controller starts at K = 0 and has no activation: these two are accepted and unused
+        kwargs.pop("ortho_init", None)
         kwargs.pop("activation_fn", None)
         if kwargs:
             raise TypeError(f"LinearActorPolicy got unexpected keyword arguments {sorted(kwargs)}")
