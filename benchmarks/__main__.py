@@ -68,6 +68,7 @@ def main(argv=None) -> None:
     if args.budget:  # exactly this many env steps for every run
         changes["budgets"] = {"*": args.budget}
         changes["algorithm_budgets"] = {}
+        changes["run_budgets"] = {}
     suite = dataclasses.replace(suite, **changes)
     out = args.out or Path("results") / suite.name
     specs = suite.specs()

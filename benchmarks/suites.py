@@ -25,8 +25,11 @@ class Suite:
     eval_episodes: int = 3
     final_episodes: int = 5
     algorithm_budgets: dict[str, int] = field(default_factory=dict)  # a multiple of the task budget
+    run_budgets: dict[tuple[str, str], int] = field(default_factory=dict)  # (algorithm, task): env steps
 
     def budget(self, algorithm: str, task: str) -> int:
+        if (algorithm, task) in self.run_budgets:
+            return int(self.run_budgets[(algorithm, task)])
         base = self.budgets.get(task, self.budgets.get("*"))
         return int(base * self.algorithm_budgets.get(algorithm, 1))
 
@@ -61,12 +64,18 @@ FULL = Suite(
     tasks=["mujoco/HalfCheetah-v5", "mujoco/Hopper-v5", "mujoco/Swimmer-v5", "dmc/cartpole-swingup",
            "dmc/cheetah-run"],
     seeds=5,
-    budgets={"*": 1_000_000},
-    evaluations=20,
+    # Sized for the 2-core machine this project runs on: 200k env steps for the gradient
+    # methods (SB3 PPO with the zoo's HalfCheetah settings runs ~400 steps/s here, so 1M
+    # steps x 5 tasks x 5 seeds of it alone would take ~17 hours); `--budget 1000000`
+    # gives the published-paper scale on a bigger machine.
+    budgets={"*": 200_000},
+    evaluations=10,
     eval_episodes=5,
     final_episodes=10,
     # the random-search methods are cheap per step and need more of them (ARS: 2-12M)
-    algorithm_budgets={"sb3/LSRS": 3, "torchrl/LSRS": 3, "sb3/CEM": 3, "torchrl/CEM": 3},
+    algorithm_budgets={"sb3/LSRS": 10, "torchrl/LSRS": 10, "sb3/CEM": 10, "torchrl/CEM": 10},
+    # the random-search paper's HalfCheetah target (3000 within 3M steps, issue #4)
+    run_budgets={("sb3/LSRS", "mujoco/HalfCheetah-v5"): 3_000_000},
 )
 
 SUITES = {"quick": QUICK, "full": FULL}

@@ -103,6 +103,57 @@ def test_qvac_runs(task, critic):
         assert all(torch.isfinite(p).all() for p in m.parameters())
 
 
+@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
+def test_qvac_step_rollouts_are_exact_and_carry_episodes_over(task):
+    """rollout="steps": every rollout is exactly n_steps VecEnv steps, one on_step each, and
+    the next rollout starts where the last one stopped (no reset between updates)."""
+    n_envs, n_steps = 2, 7
+    model = QVAC("MlpPolicy", _env(task, n_envs), rollout="steps", n_steps=n_steps, n_critic_epochs=1, seed=0)
+    counter = CountingCallback()
+    starts = []
+
+    class FirstObs(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            starts.append(np.array(self.model._last_obs, copy=True))
+
+        def _on_step(self) -> bool:
+            return True
+
+    model.learn(5 * n_steps * n_envs, callback=CallbackList([counter, FirstObs()]))
+    assert model.num_timesteps == 5 * n_steps * n_envs  # no overshoot: no episode is waited for
+    assert counter.steps == 5 * n_steps and counter.rollouts == 5 and model._n_updates == 5
+    assert model.rollout_buffer.size() == n_steps * n_envs
+    last = model.rollout_buffer.segments
+    # the buffer's pieces per env add up to n_steps; a piece that did not end is uncounted
+    for i in range(n_envs):
+        assert sum(len(s) for s in last if s.env_index == i) == n_steps
+    assert not any(s.counted for s in last if not s.complete)
+    if task == PENDULUM:  # 200-step episodes: none starts and ends within 7 steps
+        assert not any(s.counted for s in last)
+    # carried over: rollout k+1 starts from rollout k's last observation, not from a reset
+    assert not np.array_equal(starts[1], starts[2])
+    reset_model = QVAC("MlpPolicy", _env(task, n_envs), n_steps=n_steps, n_critic_epochs=1, seed=0)
+    reset_model.learn(2 * n_steps * n_envs)
+    assert reset_model.num_timesteps > 2 * n_steps * n_envs  # episodes mode waits for the episodes' ends
+
+
+def test_qvac_rollout_mode_is_saved(tmp_path):
+    model = QVAC("MlpPolicy", _env(), rollout="steps", n_steps=5, n_critic_epochs=1, seed=0)
+    model.learn(50)
+    model.save(tmp_path / "qvac")
+    loaded = QVAC.load(tmp_path / "qvac", env=_env())
+    assert loaded.rollout == "steps" and loaded.whole_episodes is False
+    obs = _env().reset()
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    loaded.learn(20)
+    assert loaded.num_timesteps == 20
+
+
+def test_qvac_rejects_an_unknown_rollout():
+    with pytest.raises(ValueError, match="rollout 'segments'"):
+        QVAC("MlpPolicy", _env(), rollout="segments")
+
+
 @pytest.mark.parametrize("cls", [PG, QVAC])
 @pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
 def test_entropy_bonus_and_clipping(cls, task):

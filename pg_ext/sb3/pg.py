@@ -34,6 +34,13 @@ seed. Actions are sampled with that generator (not torch's global one) for the s
 The price: an update holds at least one whole episode per env, so the update rate is
 bounded by the episode length (one update per 200 steps per env on Pendulum), where A2C
 updates every few steps.
+
+Estimators that need no whole trajectories (QVAC's TD critics and its advantage q - v)
+may instead set ``whole_episodes = False``: each rollout is then exactly ``n_steps``
+VecEnv steps, episodes run on across updates as in A2C, no reset between updates, and
+the pieces of episodes are segments that bootstrap at the cut. The env's state is not
+part of a saved model, so in that mode (as with SB3's own algorithms) training continued
+after ``load`` is not bit-identical to uninterrupted training.
 """
 
 from __future__ import annotations
@@ -303,6 +310,9 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         self.n_critic_epochs = int(n_critic_epochs)
         self.critic_batch_size = int(critic_batch_size)
         self._n_updates = 0
+        # whole-episode rollouts with a reset per update (see the module docstring);
+        # False: fixed n_steps rollouts that carry episodes over, for transition-based updates
+        self.whole_episodes = True
 
     # ---- set-up ------------------------------------------------------------------------
 
@@ -357,7 +367,8 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         return type(env.unwrapped).__name__ if hasattr(env, "unwrapped") else type(env).__name__
 
     def _check_finite(self, env: VecEnv, new_obs: np.ndarray, rewards: np.ndarray, infos: list[dict],
-                      dones: np.ndarray, seed: int, rollout_step: int, episode_steps: list[int]) -> None:
+                      dones: np.ndarray, seed: int | None, rollout_step: int,
+                      episode_steps: list[int]) -> None:
         if np.isfinite(rewards).all() and np.isfinite(new_obs).all() and not any(
                 dones[i] and not np.isfinite(infos[i].get("terminal_observation", 0.0)).all()
                 for i in range(len(rewards))):
@@ -372,16 +383,20 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         what = f"reward {float(rewards[i])!r}" if bad_r[i] else "observation"
         raise ValueError(
             f"{type(self).__name__}: non-finite {what} from env {i} (task {self._env_label(env, i)}, reset seed "
-            f"{seed + i}) at step {episode_steps[i] + 1} of its episode (rollout step {rollout_step}, "
+            f"{'not reset this rollout' if seed is None else seed + i}) at step {episode_steps[i] + 1} of its "
+            f"{'episode' if seed is not None else 'segment'} (rollout step {rollout_step}, "
             f"num_timesteps {self.num_timesteps})")
 
     def collect_rollouts(  # type: ignore[override]
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: EpisodeBuffer, n_rollout_steps: int
     ) -> bool:
-        """Collect whole episodes with the current policy into ``rollout_buffer``.
+        """Collect episodes with the current policy into ``rollout_buffer``.
 
-        Reseeds and resets ``env``, steps it ``n_rollout_steps`` times, then until every
-        episode started within those steps has ended (see the module docstring).
+        With ``whole_episodes`` (the default): reseeds and resets ``env``, steps it
+        ``n_rollout_steps`` times, then until every episode started within those steps has
+        ended (see the module docstring). Without: steps it exactly ``n_rollout_steps``
+        times from where the last rollout stopped; an episode counts only if it both
+        starts and ends within the rollout.
 
         :param env: the training VecEnv
         :param callback: called once per VecEnv step (``on_step``), and at the rollout's
@@ -393,20 +408,25 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
         n_envs = env.num_envs
-        seed = self.rng.randint(2**31 - 1 - n_envs)
-        env.seed(seed)
-        obs = env.reset()
         open_obs: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
         open_act: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
         open_rew: list[list[float]] = [[] for _ in range(n_envs)]
-        counted = [True] * n_envs
+        if self.whole_episodes or self._last_obs is None:
+            seed = self.rng.randint(2**31 - 1 - n_envs)
+            env.seed(seed)
+            obs = env.reset()
+            counted = [True] * n_envs
+        else:  # carry on: only envs at an episode's start begin a countable episode
+            seed = None
+            obs = self._last_obs
+            counted = [bool(s) for s in self._last_episode_starts]
         gen = self.rng.generator
         discrete = isinstance(self.action_space, spaces.Discrete)
         callback.on_rollout_start()
 
         n_steps = 0
         dones = np.ones(n_envs, dtype=bool)
-        while n_steps < n_rollout_steps or any(counted):
+        while n_steps < n_rollout_steps or (self.whole_episodes and any(counted)):
             if n_steps >= n_rollout_steps + _MAX_WAIT_STEPS:
                 raise RuntimeError(
                     f"{type(self).__name__}: an episode has not ended {_MAX_WAIT_STEPS} VecEnv steps after the "
@@ -444,7 +464,7 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
                     counted[i] = n_steps < n_rollout_steps
             obs = new_obs
 
-        for i in range(n_envs):  # episodes started after the cut-off, still running
+        for i in range(n_envs):  # episodes still running at the end: uncounted segments
             if open_rew[i]:
                 rollout_buffer.add_segment(Segment(
                     np.stack(open_obs[i]), np.stack(open_act[i]), np.asarray(open_rew[i]), np.asarray(obs[i]),

@@ -16,14 +16,19 @@ from .pg import EpisodicOnPolicyAlgorithm
 
 __all__ = ["QVAC"]
 
+ROLLOUTS = ("episodes", "steps")
+
 
 class QVAC(EpisodicOnPolicyAlgorithm):
     """Actor-critic with separately fitted q and v critics and the advantage a = q - v (chapter 8.5, 8.5.1).
 
     Each update follows the chapter's actor-critic loop:
 
-    1. sample whole episodes with the current policy u_theta (see :mod:`pg_ext.sb3.pg`;
-       ``n_steps`` per env, the episodes in progress run to their end);
+    1. sample with the current policy u_theta: whole episodes (``rollout="episodes"``, see
+       :mod:`pg_ext.sb3.pg`; ``n_steps`` per env, the episodes in progress run to their
+       end, the env is reset for each update) or exactly ``n_steps`` per env carrying on
+       from the last update (``rollout="steps"``, as A2C does: many more updates per env
+       step, the critics' targets bootstrap at the cut);
     2. fit the critics to them, warm-started from the previous update, with
        ``n_critic_epochs`` passes of minibatch SGD (Adam) on
 
@@ -50,8 +55,11 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         :class:`~pg_ext.sb3.ac_policies.ActorPolicy` class
     :param env: the environment: a VecEnv, a gym env, a gymnasium id or a pg_ext task id
     :param learning_rate: the actor's learning rate (Adam by default), or a schedule
-    :param n_steps: VecEnv steps per update after which no new episode is counted; the
-        episodes in progress run to their end
+    :param n_steps: VecEnv steps per update; with ``rollout="episodes"`` the episodes in
+        progress then run to their end
+    :param rollout: ``"episodes"`` (whole episodes from a reset; continued training after
+        ``load`` is bit-identical) or ``"steps"`` (fixed ``n_steps`` rollouts across episodes;
+        the env's state is not saved, so continued training after ``load`` is not)
     :param gamma: discount factor of the TD targets
     :param critic: parameterisation of both critics: ``"mlp"``, ``"linear"`` (phi^T [1; x; u])
         or ``"quadratic"`` ([1 x u] Phi [1 x u]^T, exact for LQR)
@@ -81,6 +89,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         env: GymEnv | str | None,
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 200,
+        rollout: str = "episodes",
         gamma: float = 0.99,
         critic: str = "mlp",
         critic_learning_rate: float = 1e-3,
@@ -99,6 +108,8 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        if rollout not in ROLLOUTS:
+            raise ValueError(f"QVAC: unknown rollout {rollout!r}; known: {ROLLOUTS}")
         if critic not in CRITIC_KINDS:
             raise ValueError(f"QVAC: unknown critic {critic!r}; known: {CRITIC_KINDS}")
         if consistency_coef < 0 or int(n_consistency_samples) < 1:
@@ -110,6 +121,8 @@ class QVAC(EpisodicOnPolicyAlgorithm):
             stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs,
             verbose=verbose, seed=seed, device=device,
         )
+        self.rollout = rollout
+        self.whole_episodes = rollout == "episodes"
         self.critic = critic
         self.critic_learning_rate = critic_learning_rate
         self.consistency_coef = float(consistency_coef)
