@@ -407,11 +407,12 @@ def test_pg_update_is_core_policy_gradient(task, baseline, returns):
     torch.testing.assert_close(_flat(model) - before, lr * expected.grad, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("normalize", [False, True])
 @pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
-def test_qvac_update_is_core_advantage_gradient(task):
+def test_qvac_update_is_core_advantage_gradient(task, normalize):
     lr = 0.01
     model = QVAC("MlpPolicy", _env(task), learning_rate=lr, seed=0, consistency_coef=0.1,
-                 policy_kwargs=dict(optimizer_class=torch.optim.SGD), **TINY)
+                 normalize_advantage=normalize, policy_kwargs=dict(optimizer_class=torch.optim.SGD), **TINY)
     model.learn(200)
     model._setup_learn(0, None)
     assert model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, model.n_steps)
@@ -431,6 +432,9 @@ def test_qvac_update_is_core_advantage_gradient(task):
     u = act if task == PENDULUM else torch.nn.functional.one_hot(act[..., 0].long(), 2).float()
     with torch.no_grad():
         a = advantage(model.q_critic, model.v_critic, obs, u) * mask
+    if normalize:  # divided by the population std over the real steps, not centred
+        real = a[mask > 0]
+        a = a / (real - real.mean()).pow(2).mean().sqrt()
     g = weighted_trajectory_scores(make_log_prob_fn(before_policy), policy_parameters(before_policy), obs, act, a)
     torch.testing.assert_close(_flat(model) - before, lr * g.mean(0), rtol=1e-4, atol=1e-6)
 

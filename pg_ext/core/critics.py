@@ -422,6 +422,22 @@ def advantage(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, actions: 
     return q_critic(obs, actions) - v_critic(obs)
 
 
+def advantage_moments(advantages: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and (population) std of the advantages over the valid steps of ``mask``.
+
+    Dividing the advantages by this std (not centring them: a = q - v is already centred
+    by (8.18)) makes the actor's step size independent of the reward scale; it is a
+    step-size choice, not part of (8.17).
+    """
+    advantages = advantages.detach()
+    valid = torch.ones_like(advantages, dtype=torch.bool) if mask is None else mask.to(torch.bool)
+    weight = valid.to(advantages.dtype)
+    count = weight.sum().clamp(min=1)
+    mean = (advantages * weight).sum() / count
+    std = (((advantages - mean) ** 2 * weight).sum() / count).sqrt()
+    return mean, std
+
+
 def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask: torch.Tensor | None = None,
                          normalize: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The actor's surrogate of (8.17): -(1/N) sum over valid steps of a(x, u) log u_theta(u | x).
@@ -435,10 +451,8 @@ def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask
     """
     advantages = advantages.detach()
     valid = torch.ones_like(advantages, dtype=torch.bool) if mask is None else mask.to(torch.bool)
-    weight = valid.to(advantages.dtype)
-    count = weight.sum().clamp(min=1)
-    mean = (advantages * weight).sum() / count
-    std = (((advantages - mean) ** 2 * weight).sum() / count).sqrt()
+    count = valid.to(advantages.dtype).sum().clamp(min=1)
+    mean, std = advantage_moments(advantages, valid)
     if normalize:
         advantages = advantages / std.clamp(min=1e-8)
     loss = -torch.where(valid, log_probs * advantages, torch.zeros_like(log_probs)).sum() / count

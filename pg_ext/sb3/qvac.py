@@ -7,8 +7,8 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from pg_ext.core.critics import CRITIC_KINDS, advantage, consistency_penalty, make_q_critic, make_v_critic, \
-    q_td_loss, v_td_loss
+from pg_ext.core.critics import CRITIC_KINDS, advantage, advantage_moments, consistency_penalty, make_q_critic, \
+    make_v_critic, q_td_loss, v_td_loss
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
 
 from .ac_policies import ActorPolicy
@@ -66,6 +66,8 @@ class QVAC(EpisodicOnPolicyAlgorithm):
     :param critic_learning_rate: the critics' Adam learning rate
     :param n_critic_epochs: SGD passes over the rollout's transitions per update
     :param critic_batch_size: minibatch size of the critics' SGD
+    :param normalize_advantage: divide the advantages by their std over the rollout
+        (:func:`pg_ext.core.critics.advantage_moments`; not centred, a step-size choice)
     :param consistency_coef: weight of the consistency penalty (0: off)
     :param n_consistency_samples: actions M sampled per state for the penalty
     :param critic_kwargs: passed to :func:`pg_ext.core.critics.make_q_critic` and
@@ -95,6 +97,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         critic_learning_rate: float = 1e-3,
         n_critic_epochs: int = 10,
         critic_batch_size: int = 256,
+        normalize_advantage: bool = False,
         consistency_coef: float = 0.0,
         n_consistency_samples: int = 8,
         critic_kwargs: dict[str, Any] | None = None,
@@ -125,6 +128,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         self.whole_episodes = rollout == "episodes"
         self.critic = critic
         self.critic_learning_rate = critic_learning_rate
+        self.normalize_advantage = bool(normalize_advantage)
         self.consistency_coef = float(consistency_coef)
         self.n_consistency_samples = int(n_consistency_samples)
         self.critic_kwargs = dict(critic_kwargs or {})
@@ -175,10 +179,13 @@ class QVAC(EpisodicOnPolicyAlgorithm):
 
     def advantage_weights(self) -> dict[str, th.Tensor]:
         """The rollout's segments, padded (see :meth:`EpisodeBuffer.padded`), with ``advantage``
-        (n, T): a = q - v (8.17, 8.18) from the critics as they stand, zero on padding."""
+        (n, T): a = q - v (8.17, 8.18) from the critics as they stand (divided by its std with
+        ``normalize_advantage``), zero on padding."""
         p = self.rollout_buffer.padded(counted_only=False)
         with th.no_grad():
             a = advantage(self.q_critic, self.v_critic, p["obs"], self.policy.encode_actions(p["actions"]))
+        if self.normalize_advantage:
+            a = a / advantage_moments(a, p["mask"] > 0)[1].clamp(min=1e-8)
         p["advantage"] = a * p["mask"]
         return p
 
