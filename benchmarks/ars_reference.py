@@ -2,6 +2,7 @@
 
     python -m benchmarks.ars_reference --seeds 0 1 2 --budget 3000000
     python -m benchmarks.ars_reference --seeds 0 --stats frozen   # pg_ext's convention
+    python -m benchmarks.ars_reference --seeds 0 --sb3-contrib 1   # sb3-contrib's ARS, 1 env
 
 Mania, Guy & Recht (2018), Algorithm 2 (V2-t) on one env, no pg_ext code on the path:
 linear policy a = M (x - mu) / sigma from M = 0; each iteration N antithetic pairs
@@ -113,6 +114,37 @@ def train(task: str, seed: int, budget: int, directions: int, top: int, step_siz
             "best": max(r for _, r in curve), "final": curve[-1][1], "seconds": time.perf_counter() - start}
 
 
+def train_sb3_contrib(task: str, seed: int, budget: int, directions: int, top: int, step_size: float, noise: float,
+                      n_envs: int, eval_every: int, eval_episodes: int) -> dict:
+    """sb3-contrib's ARS with the same settings and VecNormalize, for comparison.
+
+    Its ``num_timesteps`` counts every step of every sub-env (see ``benchmarks.ars_steps``);
+    the curve records that count, and ``steps / n_envs`` is what one-env ARS would count.
+    """
+    from sb3_contrib import ARS
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env(task, n_envs=n_envs, seed=seed), norm_reward=False)
+    model = ARS("LinearPolicy", env, n_delta=directions, n_top=top, learning_rate=step_size, delta_std=noise,
+                seed=seed, verbose=0)
+    eval_env = VecNormalize(make_vec_env(task, n_envs=1, seed=10**6 + seed), training=False, norm_reward=False)
+    curve, start = [], time.perf_counter()
+    while True:
+        eval_env.obs_rms = env.obs_rms.copy()
+        mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
+        curve.append((model.num_timesteps, float(mean)))
+        print(f"seed {seed} sb3-contrib ({n_envs} envs): {model.num_timesteps:>9,} steps counted  "
+              f"eval {mean:8.1f}", flush=True)
+        if model.num_timesteps >= budget:
+            break
+        model.learn(eval_every, reset_num_timesteps=False)
+    return {"task": task, "seed": seed, "stats": f"sb3-contrib VecNormalize, {n_envs} envs", "budget": budget,
+            "curve": curve, "best": max(r for _, r in curve), "final": curve[-1][1],
+            "seconds": time.perf_counter() - start}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="HalfCheetah-v5", help="a gymnasium id")
@@ -123,19 +155,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--step-size", type=float, default=0.02)
     parser.add_argument("--noise", type=float, default=0.03)
     parser.add_argument("--stats", choices=["online", "frozen"], default="online")
+    parser.add_argument("--sb3-contrib", type=int, metavar="N_ENVS", default=0,
+                        help="run sb3-contrib's ARS on this many envs instead of the numpy one")
     parser.add_argument("--eval-every", type=int, default=150_000)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--out", default=None, help="append one JSON line per seed here")
     args = parser.parse_args(argv)
     rows = []
     for seed in args.seeds:
-        row = train(args.task, seed, args.budget, args.directions, args.top, args.step_size, args.noise,
-                    args.stats, args.eval_every, args.eval_episodes)
+        if args.sb3_contrib:
+            row = train_sb3_contrib(args.task, seed, args.budget, args.directions, args.top, args.step_size,
+                                    args.noise, args.sb3_contrib, args.eval_every, args.eval_episodes)
+        else:
+            row = train(args.task, seed, args.budget, args.directions, args.top, args.step_size, args.noise,
+                        args.stats, args.eval_every, args.eval_episodes)
         rows.append(row)
         if args.out:
             with open(args.out, "a") as f:
                 f.write(json.dumps(row) + "\n")
-    print(f"\nplain numpy ARS V2-t on {args.task}, stats {args.stats}, budget {args.budget:,}")
+    what = f"sb3-contrib ARS ({args.sb3_contrib} envs, steps as it counts them)" if args.sb3_contrib else \
+        f"plain numpy ARS V2-t, stats {args.stats}"
+    print(f"\n{what} on {args.task}, budget {args.budget:,}")
     print("| seed | best eval | final eval | first step >= 3000 | seconds |")
     print("|---:|---:|---:|---:|---:|")
     for row in rows:

@@ -77,3 +77,38 @@ def test_the_main_job_starts_from_the_root_of_a_clone():
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert "sb3/LSRS" in done.stdout and "torchrl/QVAC" in done.stdout and "suite quick: 96 runs" in done.stdout
+
+
+def test_full_suite_budgets_and_run_overrides():
+    from benchmarks.suites import FULL
+
+    assert FULL.budget("sb3/PPO", "dmc/cheetah-run") == 200_000
+    assert FULL.budget("sb3/CEM", "mujoco/Hopper-v5") == 2_000_000
+    assert FULL.budget("sb3/LSRS", "mujoco/HalfCheetah-v5") == 3_000_000  # the #4 target run
+    assert FULL.budget("torchrl/LSRS", "mujoco/HalfCheetah-v5") == 2_000_000
+    keys = {s.key for s in FULL.specs()}
+    assert "sb3/LSRS|mujoco/HalfCheetah-v5|0|3000000" in keys  # the committed records are reused
+
+
+def test_numpy_ars_reference_matches_its_statistics_conventions():
+    """The standalone ARS V2-t: RunningStat follows the authors' filter (sample variance,
+    |mean| at n = 1), merging equals pushing, and a short run counts every training step."""
+    from benchmarks.ars_reference import RunningStat, train
+
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(50, 3))
+    one, a, b = RunningStat(3), RunningStat(3), RunningStat(3)
+    for i, x in enumerate(xs):
+        one.push(x)
+        (a if i < 20 else b).push(x)
+    a.merge(b)
+    np.testing.assert_allclose(one.mean, xs.mean(0))
+    np.testing.assert_allclose(one.std(), xs.std(0, ddof=1) + 1e-8)
+    np.testing.assert_allclose(a.mean, one.mean)
+    np.testing.assert_allclose(a.std(), one.std())
+    first = RunningStat(3)
+    first.push(xs[0])
+    np.testing.assert_allclose(first.std(), np.abs(xs[0]) + 1e-8)
+    row = train("Pendulum-v1", 0, 800, directions=2, top=1, step_size=0.02, noise=0.03, stats="frozen",
+                eval_every=800, eval_episodes=1)
+    assert [s for s, _ in row["curve"]] == [0, 800]  # 4 candidates x 200 steps = 800 training steps
