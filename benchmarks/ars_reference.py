@@ -3,6 +3,7 @@
     python -m benchmarks.ars_reference --seeds 0 1 2 --budget 3000000
     python -m benchmarks.ars_reference --seeds 0 --stats frozen   # pg_ext's convention
     python -m benchmarks.ars_reference --seeds 0 --sb3-contrib 1   # sb3-contrib's ARS, 1 env
+    python -m benchmarks.ars_reference --table   # the saved runs beside pg_ext's LSRS records
 
 Mania, Guy & Recht (2018), Algorithm 2 (V2-t) on one env, no pg_ext code on the path:
 linear policy a = M (x - mu) / sigma from M = 0; each iteration N antithetic pairs
@@ -145,6 +146,35 @@ def train_sb3_contrib(task: str, seed: int, budget: int, directions: int, top: i
             "seconds": time.perf_counter() - start}
 
 
+def _first_at(curve, level: float):
+    return next((int(s) for s, r in curve if r >= level), None)
+
+
+def comparison_table(reference_dir: str, pg_ext_runs: str, level: float = 3000.0) -> str:
+    """One row per (implementation, seed): the saved reference runs beside pg_ext's sb3/LSRS
+    HalfCheetah records; best and final evaluation, first evaluation >= ``level``."""
+    from pathlib import Path
+
+    rows = []
+    for path in sorted(Path(reference_dir).glob("*.jsonl")):
+        for line in path.read_text().splitlines():
+            r = json.loads(line)
+            what = r["stats"] if r["stats"].startswith("sb3-contrib") else f"numpy ARS, {r['stats']} stats"
+            rows.append((what, r["seed"], r["curve"], r["final"]))
+    for line in Path(pg_ext_runs).read_text().splitlines():
+        r = json.loads(line)
+        if r.get("algorithm") == "sb3/LSRS" and r.get("task") == "mujoco/HalfCheetah-v5" and r.get("status") == "ok":
+            rows.append((f"pg_ext sb3/LSRS ({r['config']['n_envs']} envs, frozen stats)", r["seed"], r["curve"],
+                         r["final_return"]))
+    out = [f"| implementation | seed | best evaluation | final evaluation | first evaluation >= {level:.0f} |",
+           "|---|---:|---:|---:|---:|"]
+    for what, seed, curve, final in sorted(rows, key=lambda x: (x[0], x[1])):
+        hit = _first_at(curve, level)
+        out.append(f"| {what} | {seed} | {max(r for _, r in curve):.0f} | {final:.0f} | "
+                   f"{'not within ' + format(int(curve[-1][0]), ',') if hit is None else format(hit, ',')} |")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="HalfCheetah-v5", help="a gymnasium id")
@@ -160,7 +190,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-every", type=int, default=150_000)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--out", default=None, help="append one JSON line per seed here")
+    parser.add_argument("--table", action="store_true",
+                        help="print the saved comparison (benchmarks/results/ars_reference beside pg_ext's full-suite "
+                             "LSRS records) and exit")
     args = parser.parse_args(argv)
+    if args.table:
+        print(comparison_table("benchmarks/results/ars_reference", "benchmarks/results/full/runs.jsonl"))
+        return
     rows = []
     for seed in args.seeds:
         if args.sb3_contrib:
