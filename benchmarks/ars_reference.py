@@ -31,6 +31,10 @@ import time
 import numpy as np
 
 
+README_START = "<!-- ars:start (written by python -m benchmarks.ars_reference --readme) -->"
+README_END = "<!-- ars:end -->"
+
+
 class RunningStat:
     """Welford's mean and sample variance, as in the ARS authors' filter."""
 
@@ -193,9 +197,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table", action="store_true",
                         help="print the saved comparison (benchmarks/results/ars_reference beside pg_ext's full-suite "
                              "LSRS records) and exit")
+    parser.add_argument("--readme", help="also write the table into this README, between its ARS markers")
     args = parser.parse_args(argv)
-    if args.table:
-        print(comparison_table("benchmarks/results/ars_reference", "benchmarks/results/full/runs.jsonl"))
+    if args.table or args.readme:
+        table = comparison_table("benchmarks/results/ars_reference", "benchmarks/results/full/runs.jsonl")
+        print(table)
+        if args.readme:
+            from pathlib import Path
+
+            from .report import write_into_readme
+
+            write_into_readme(Path(args.readme), table, "python -m benchmarks.ars_reference --readme README.md",
+                              start=README_START, end=README_END)
         return
     rows = []
     for seed in args.seeds:

@@ -198,16 +198,17 @@ README_START = "<!-- results:start (written by python -m benchmarks.report --rea
 README_END = "<!-- results:end -->"
 
 
-def write_into_readme(readme: Path, report: str, command: str) -> None:
-    """Replace the README's results section (between the markers) with ``report``."""
+def write_into_readme(readme: Path, report: str, command: str, start: str = README_START,
+                      end: str = README_END) -> None:
+    """Replace the README's section between the markers ``start`` and ``end`` with ``report``."""
     text = readme.read_text()
-    if README_START not in text or README_END not in text:
-        raise ValueError(f"{readme} has no results markers ({README_START} ... {README_END})")
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
+    if start not in text or end not in text:
+        raise ValueError(f"{readme} has no results markers ({start} ... {end})")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
     # plot paths relative to the README, so they render on the repository page
     body = report.replace(str(Path(readme).parent.resolve()) + "/", "")
-    readme.write_text(f"{head}{README_START}\n_Rebuilt by `{command}`._\n\n{body}\n{README_END}{tail}")
+    readme.write_text(f"{head}{start}\n_Rebuilt by `{command}`._\n\n{body}\n{end}{tail}")
 
 
 def main(argv: list[str] | None = None) -> None:
