@@ -1,8 +1,9 @@
 # pg_ext QVAC (separate fitted Q and V critics, advantage q - v, (8.13)-(8.18)) through its
-# SB3 class. No zoo entry exists; ours. Large rollouts and long critic fits: the advantage
-# q - v is only as good as the critics, and with n_steps 200 and 10 critic epochs (the class
-# defaults) QVAC stayed at a random policy's return on Pendulum in 100k steps, while these
-# settings reached about -700 by 80k (tests/test_sb3_pg_qvac.py::test_qvac_pendulum).
+# SB3 class. No zoo entry exists; ours. Large rollouts and long critic fits, because the
+# advantage q - v is only as good as the critics. Neither these nor the class defaults
+# (n_steps 200, 10 critic epochs) make QVAC learn Pendulum well in 100k-200k steps: with the
+# defaults it stayed at a random policy's return; with these its deterministic return rose
+# only a little above the untrained policy's (see the session notes of issue #4).
 algorithm: sb3/QVAC
 default:
   policy: MlpPolicy
