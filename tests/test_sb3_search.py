@@ -462,12 +462,13 @@ def test_lsrs_linear_policy_on_swimmer():
     """mujoco/Swimmer-v5, 2 envs, ARS's rl-zoo setting: n_delta 1, n_top 1, step 0.02, noise 0.01, no obs norm.
 
     Budget 100k steps (50 populations of 2 x 1000 steps), seed 0. Measured here: deterministic
-    return 333 (3 episodes) in about 30 s. The number depends on the seed: seeds 1 and 2 were
-    at 31 and 45 after 120k steps, the plateau before the swimming gait is found (rl-zoo
-    trains ARS 2M steps), so the bar is "learns to move", well above the zero policy's ~0.
+    return 333 (3 episodes) in about 30 s; the bar is 300 (ARS's published level is ~350).
+    The run is deterministic for a seed, but the number depends on the seed: seeds 1 and 2
+    were at 31 and 45 after 120k steps, the plateau before the swimming gait is found
+    (rl-zoo trains ARS 2M steps; the full benchmark suite runs 3 seeds for 2M).
     """
     model = LSRS("LinearPolicy", make_vec_env("mujoco/Swimmer-v5", n_envs=2, seed=0), n_directions=1, n_top=1,
                  step_size=0.02, noise_std=0.01, normalize_observations=False, seed=0)
     model.learn(100_000)
     mean, _ = evaluate_policy(model, make_vec_env("mujoco/Swimmer-v5", n_envs=1, seed=100), n_eval_episodes=3)
-    assert mean > 25
+    assert mean > 300, mean
