@@ -4,7 +4,8 @@
     python -m benchmarks.report --results benchmarks/results/full --readme README.md
 
 Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from rliable),
-env steps to the task's reward threshold, wall time and env steps per second. Across
+the return at equal env steps (the last evaluation at or before the smallest budget on the
+task), env steps to the task's reward threshold, wall time and env steps per second. Across
 tasks: the IQM of normalised scores, (score - random) / (best - random), where random is
 the random-action floor and best the best IQM on that task. One PNG per task with every
 algorithm's mean curve and a shaded 95% bootstrap CI of the mean across seeds.
@@ -47,6 +48,14 @@ def steps_to_threshold(curve: list[list[float]], threshold: float | None) -> int
     return None
 
 
+def return_at(curve: list[list[float]], steps: int, slack: float = 0.05) -> float:
+    """The return of the last evaluation at or before ``steps`` (with ``slack``: a run's last
+    rollout may overshoot its budget a little), so algorithms compare at equal env steps."""
+    limit = steps * (1 + slack)
+    before = [ret for s, ret in curve if s <= limit]
+    return float(before[-1]) if before else float(curve[0][1])
+
+
 def group(records: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """task -> algorithm -> successful records (latest per seed)."""
     out: dict[str, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
@@ -65,16 +74,22 @@ def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
     spec = get_task(task)
     thr = spec.reward_threshold
+    # the equal-steps column: the smallest budget any learning run on this task had
+    budgets = [r["budget"] for recs in by_algo.values() for r in recs if r["algorithm"] != "random"]
+    common = min(budgets) if budgets else 0
     lines = [
         f"### {task}" + (f" (threshold {thr:g})" if thr is not None else ""),
         "",
-        "| algorithm | seeds | final return, IQM [95% CI] | steps to threshold | env steps | wall s | env steps/s |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        f"| algorithm | seeds | final return, IQM [95% CI] | at {common:,} steps, IQM | steps to threshold | "
+        "env steps | wall s | env steps/s |",
+        "|---|---:|---|---:|---:|---:|---:|---:|",
     ]
     rows = []
     for algo, recs in by_algo.items():
         finals = np.array([[r["final_return"]] for r in recs])
         iqm, lo, hi = _iqm_with_ci(finals) if len(recs) > 1 else (float(finals[0, 0]),) * 3
+        at_common = np.array([[return_at(r["curve"], common)] for r in recs])
+        iqm_common = _iqm_with_ci(at_common)[0] if len(recs) > 1 else float(at_common[0, 0])
         reached = [steps_to_threshold(r["curve"], thr) for r in recs]
         if thr is None:
             thr_text = "n/a"
@@ -84,7 +99,7 @@ def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
             hits = [s for s in reached if s is not None]
             thr_text = f"{int(np.median(hits)):,} ({len(hits)}/{len(recs)})"
         rates = [r["steps_per_second"] for r in recs if r.get("steps_per_second")]
-        rows.append((iqm, f"| {algo} | {len(recs)} | {iqm:.1f} [{lo:.1f}, {hi:.1f}] | {thr_text} | "
+        rows.append((iqm, f"| {algo} | {len(recs)} | {iqm:.1f} [{lo:.1f}, {hi:.1f}] | {iqm_common:.1f} | {thr_text} | "
                           f"{int(np.mean([r['timesteps'] for r in recs])):,} | "
                           f"{np.mean([r['wall_seconds'] for r in recs]):.0f} | "
                           f"{(f'{np.mean(rates):,.0f}' if rates else 'n/a')} |"))

@@ -112,3 +112,12 @@ def test_numpy_ars_reference_matches_its_statistics_conventions():
     row = train("Pendulum-v1", 0, 800, directions=2, top=1, step_size=0.02, noise=0.03, stats="frozen",
                 eval_every=800, eval_episodes=1)
     assert [s for s, _ in row["curve"]] == [0, 800]  # 4 candidates x 200 steps = 800 training steps
+
+
+def test_return_at_equal_steps_takes_the_last_evaluation_before():
+    from benchmarks.report import return_at
+
+    curve = [[0, -5.0], [150_000, 10.0], [300_000, 20.0], [200_192, 30.0]]
+    assert return_at([[0, -5.0], [150_000, 10.0], [300_000, 20.0]], 200_000) == 10.0
+    assert return_at(curve[:2] + [[200_192, 30.0]], 200_000) == 30.0  # a small overshoot counts as the budget
+    assert return_at([[0, -5.0]], 200_000) == -5.0
