@@ -34,7 +34,23 @@ def parse_args(argv=None):
     parser.add_argument("--retry-errors", action="store_true", help="run again the runs recorded as failed")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--list", action="store_true", help="list algorithms, tasks and suites, then exit")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print the runs not yet in the results folder (per task and algorithm), then exit")
     return parser.parse_args(argv)
+
+
+def pending_table(specs, out: Path) -> str:
+    """The specs without a successful record in ``out/runs.jsonl``, counted per task and algorithm."""
+    from collections import Counter
+
+    from .runner import load_records
+
+    done = {r["key"] for r in load_records(out / "runs.jsonl") if r.get("status") == "ok"}
+    todo = Counter((s.task, s.algorithm, s.budget) for s in specs if s.key not in done)
+    lines = [f"{sum(todo.values())} of {len(specs)} runs to go in {out}", "",
+             "| task | algorithm | budget | runs to go |", "|---|---|---:|---:|"]
+    lines += [f"| {t} | {a} | {b:,} | {n} |" for (t, a, b), n in sorted(todo.items())]
+    return "\n".join(lines)
 
 
 def main(argv=None) -> None:
@@ -74,6 +90,9 @@ def main(argv=None) -> None:
     specs = suite.specs()
     print(f"suite {suite.name}: {len(specs)} runs ({len(suite.algorithms)} algorithms x {len(suite.tasks)} tasks x "
           f"{suite.seeds} seeds), {args.workers} workers, results in {out}")
+    if args.dry_run:
+        print(pending_table(specs, out))
+        return
     start = time.perf_counter()
     run_suite(specs, out, args.workers, retry_errors=args.retry_errors)
     print(f"\nsuite finished in {time.perf_counter() - start:.0f} s\n")

@@ -121,3 +121,14 @@ def test_return_at_equal_steps_takes_the_last_evaluation_before():
     assert return_at([[0, -5.0], [150_000, 10.0], [300_000, 20.0]], 200_000) == 10.0
     assert return_at(curve[:2] + [[200_192, 30.0]], 200_000) == 30.0  # a small overshoot counts as the budget
     assert return_at([[0, -5.0]], 200_000) == -5.0
+
+
+def test_dry_run_counts_the_runs_still_to_go(tmp_path):
+    from benchmarks.__main__ import pending_table
+
+    specs = _specs()
+    (tmp_path / "runs.jsonl").write_text(json.dumps({"key": specs[0].key, "status": "ok"}) + "\n"
+                                         + json.dumps({"key": specs[1].key, "status": "error"}) + "\n")
+    text = pending_table(specs, tmp_path)
+    assert text.startswith("3 of 4 runs to go")
+    assert "| classic/Pendulum-v1 | random | 400 | 1 |" in text and "| classic/Pendulum-v1 | sb3/A2C | 400 | 2 |" in text
