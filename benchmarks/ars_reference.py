@@ -16,7 +16,8 @@ Observation statistics, two ways (the only design choice the paper leaves open):
 - ``frozen``: the statistics of all states seen before the iteration, fixed during it,
   updated after it (what pg_ext's LSRS does, so results do not depend on worker count).
 The std follows the authors' RunningStat: sample variance (n - 1), sqrt(mean^2) when
-n = 1, plus 1e-8.
+n = 1, plus 1e-8; with no state seen yet (frozen statistics in the first iteration) the
+normalisation is the identity, as in pg_ext.
 
 Evaluation (not counted): the deterministic policy M with the current statistics,
 ``--eval-episodes`` episodes, every ``--eval-every`` steps.
@@ -57,6 +58,8 @@ class RunningStat:
         self.n = n
 
     def std(self) -> np.ndarray:
+        if self.n == 0:  # nothing seen yet (frozen statistics, first iteration): the identity
+            return np.ones_like(self.mean)
         var = self.m2 / (self.n - 1) if self.n > 1 else np.square(self.mean)
         return np.sqrt(var) + 1e-8
 
@@ -170,13 +173,24 @@ def comparison_table(reference_dir: str, pg_ext_runs: str, level: float = 3000.0
         if r.get("algorithm") == "sb3/LSRS" and r.get("task") == "mujoco/HalfCheetah-v5" and r.get("status") == "ok":
             rows.append((f"pg_ext sb3/LSRS ({r['config']['n_envs']} envs, frozen stats)", r["seed"], r["curve"],
                          r["final_return"]))
-    out = [f"| implementation | seed | best evaluation | final evaluation | first evaluation >= {level:.0f} |",
-           "|---|---:|---:|---:|---:|"]
+    marks = (500_000, 1_000_000, 2_000_000, 3_000_000)
+    out = ["| implementation | seed | " + " | ".join(f"at {m / 1e6:g}M" for m in marks)
+           + f" | best evaluation | final evaluation | first evaluation >= {level:.0f} |",
+           "|---|---:|" + "---:|" * (len(marks) + 3)]
     for what, seed, curve, final in sorted(rows, key=lambda x: (x[0], x[1])):
         hit = _first_at(curve, level)
-        out.append(f"| {what} | {seed} | {max(r for _, r in curve):.0f} | {final:.0f} | "
+        at = [_last_at(curve, m) for m in marks]
+        out.append(f"| {what} | {seed} | " + " | ".join("-" if a is None else f"{a:.0f}" for a in at)
+                   + f" | {max(r for _, r in curve):.0f} | {final:.0f} | "
                    f"{'not within ' + format(int(curve[-1][0]), ',') if hit is None else format(hit, ',')} |")
     return "\n".join(out)
+
+
+def _last_at(curve, steps: int):
+    """The last evaluation at or before ``steps``; None if the run stopped well before it."""
+    if curve[-1][0] < 0.95 * steps:
+        return None
+    return [r for s, r in curve if s <= steps * 1.01][-1]
 
 
 def main(argv: list[str] | None = None) -> None:

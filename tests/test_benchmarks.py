@@ -107,6 +107,7 @@ def test_numpy_ars_reference_matches_its_statistics_conventions():
     np.testing.assert_allclose(a.mean, one.mean)
     np.testing.assert_allclose(a.std(), one.std())
     first = RunningStat(3)
+    np.testing.assert_array_equal(first.std(), np.ones(3))  # nothing seen: the identity
     first.push(xs[0])
     np.testing.assert_allclose(first.std(), np.abs(xs[0]) + 1e-8)
     row = train("Pendulum-v1", 0, 800, directions=2, top=1, step_size=0.02, noise=0.03, stats="frozen",
