@@ -9,7 +9,7 @@ default:
   policy: MlpPolicy
   n_envs: 4
   n_steps: 1000
-  n_critic_epochs: 50
+  n_critic_epochs: 20
   normalize_advantage: true
   consistency_coef: 1.0
   learning_rate: 3.0e-3
