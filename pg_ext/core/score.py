@@ -553,6 +553,18 @@ class PolicyGradient:
         return self.layout.unflatten(self.grad)
 
 
+def check_policy_gradient_options(baseline: str, form: str, optimal_estimate: str = "batch",
+                                  mean_estimate: str = "batch") -> None:
+    """Raise a ValueError naming the option if any of :func:`policy_gradient`'s choices is unknown."""
+    if baseline not in BASELINES:
+        raise ValueError(f"unknown baseline {baseline!r}; known: {BASELINES}")
+    if form not in FORMS:
+        raise ValueError(f"unknown form {form!r}; known: {FORMS}")
+    for name, est in (("optimal_estimate", optimal_estimate), ("mean_estimate", mean_estimate)):
+        if est not in BASELINE_ESTIMATES:
+            raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
+
+
 def policy_gradient(log_prob_fn: LogProbFn, params: Mapping[str, torch.Tensor], batch: TrajectoryBatch, *,
                     baseline: str = "mean", form: str = "whole", gamma: float = 1.0,
                     optimal_estimate: str = "batch", mean_estimate: str = "batch",
@@ -586,13 +598,7 @@ def policy_gradient(log_prob_fn: LogProbFn, params: Mapping[str, torch.Tensor], 
     ``"optimal"`` needs the per-trajectory scores (a ``vmap``; the reward-to-go form a
     second cotangent, see :func:`scores_and_weighted_scores`).
     """
-    if baseline not in BASELINES:
-        raise ValueError(f"unknown baseline {baseline!r}; known: {BASELINES}")
-    if form not in FORMS:
-        raise ValueError(f"unknown form {form!r}; known: {FORMS}")
-    for name, est in (("optimal_estimate", optimal_estimate), ("mean_estimate", mean_estimate)):
-        if est not in BASELINE_ESTIMATES:
-            raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
+    check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
     if baseline in ("value", "optimal") and batch.values is not None and form != "reward_to_go":
         raise ValueError(f"baseline={baseline!r} with batch.values subtracts v(x_k) from the reward-to-go; "
                          "use form='reward_to_go'")

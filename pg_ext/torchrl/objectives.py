@@ -40,10 +40,8 @@ from pg_ext.core.critics import (
 )
 from pg_ext.core.returns import discounted_return
 from pg_ext.core.score import (
-    BASELINE_ESTIMATES,
-    BASELINES,
-    FORMS,
     TrajectoryBatch,
+    check_policy_gradient_options,
     policy_gradient,
     policy_parameters,
 )
@@ -419,13 +417,7 @@ class PGLoss(LossModule):
                  optimal_estimate: str = "batch", mean_estimate: str = "batch", state_discount: bool = True,
                  value_coeff: float = 1.0, td_target: str = "semi_gradient",
                  allow_partial_trajectories: bool = False):
-        if baseline not in BASELINES:
-            raise ValueError(f"unknown baseline {baseline!r}; known: {BASELINES}")
-        if form not in FORMS:
-            raise ValueError(f"unknown form {form!r}; known: {FORMS}")
-        for name, est in (("optimal_estimate", optimal_estimate), ("mean_estimate", mean_estimate)):
-            if est not in BASELINE_ESTIMATES:
-                raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
+        check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
         if td_target not in TD_TARGETS:
             raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
         if baseline == "value" and critic_network is None:
