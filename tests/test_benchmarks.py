@@ -133,3 +133,17 @@ def test_dry_run_counts_the_runs_still_to_go(tmp_path):
     text = pending_table(specs, tmp_path)
     assert text.startswith("3 of 4 runs to go")
     assert "| classic/Pendulum-v1 | random | 400 | 1 |" in text and "| classic/Pendulum-v1 | sb3/A2C | 400 | 2 |" in text
+
+
+def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q():
+    """benchmarks.qvac_advantage: its numpy dynamics are gymnasium's Pendulum-v1, and its
+    Monte-Carlo q of a zero-noise policy over one step is the exact one-step reward."""
+    from benchmarks import qvac_advantage as qa
+
+    qa.check_against_gymnasium()
+    theta, theta_dot = np.array([0.3, -2.0]), np.array([1.0, 0.5])
+    actions = np.array([[0.5, -1.0], [2.5, 0.0]])
+    _, _, reward = qa.pendulum_step(theta[:, None], theta_dot[:, None], actions)
+    q1 = qa.true_q(qa.FixedPolicy(np.random.default_rng(0)), theta, theta_dot, actions, rollouts=3, horizon=1)
+    np.testing.assert_allclose(q1, reward)
+    np.testing.assert_allclose(reward[1, 0], -(2.0 ** 2 + 0.1 * 0.5 ** 2 + 0.001 * 2.0 ** 2))  # torque clipped at 2
