@@ -85,7 +85,7 @@ def test_full_suite_budgets_and_run_overrides():
     assert FULL.budget("sb3/PPO", "dmc/cheetah-run") == 200_000
     assert FULL.budget("sb3/CEM", "mujoco/Hopper-v5") == 2_000_000
     assert FULL.budget("sb3/LSRS", "mujoco/HalfCheetah-v5") == 3_000_000  # the #4 target run
-    assert FULL.budget("torchrl/LSRS", "mujoco/HalfCheetah-v5") == 2_000_000
+    assert FULL.budget("torchrl/LSRS", "mujoco/HalfCheetah-v5") == 500_000
     keys = {s.key for s in FULL.specs()}
     assert "sb3/LSRS|mujoco/HalfCheetah-v5|0|3000000" in keys  # the committed records are reused
 
