@@ -4,6 +4,8 @@
 # (n_steps 200, 10 critic epochs) make QVAC learn Pendulum well in 100k-200k steps: with the
 # defaults it stayed at a random policy's return; with these its deterministic return rose
 # only a little above the untrained policy's (see the session notes of issue #4).
+# `python -m benchmarks.qvac_advantage` shows the weak point: the advantage q - v of two
+# separately fitted MLP critics correlates 0.06-0.16 with Pendulum's true advantage.
 algorithm: sb3/QVAC
 default:
   policy: MlpPolicy
