@@ -1,6 +1,6 @@
 """How close QVAC's advantage estimate q - v comes to the true advantage, on Pendulum.
 
-    python -m benchmarks.qvac_advantage [--epochs 30 100] [--transitions 20000]
+    python -m benchmarks.qvac_advantage [--epochs 30 100] [--consistency 0 1] [--transitions 20000]
 
 A diagnostic for QVAC (8.17), which did not learn Pendulum in the budgets tried. For one
 fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
@@ -8,7 +8,8 @@ fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
 1. collects ``--transitions`` on-policy steps (200-step episodes from random starts),
 2. fits MLP critics q(x, u) and v(x) to them with the TD losses of (8.14) and (8.16)
    (:func:`pg_ext.core.critics.q_td_loss`, :func:`~pg_ext.core.critics.v_td_loss`, Adam,
-   ``--epochs`` passes), as QVAC does,
+   ``--epochs`` passes), as QVAC does, with ``--consistency`` times QVAC's consistency
+   penalty (v(x) - mean_j q(x, u_j))^2 (8 sampled actions) added to the fit,
 3. computes the true q(x, u_j) at 200 of the visited states for 6 sampled actions each
    by Monte-Carlo rollouts of the same policy (24 per pair, 60 steps: gamma^60 < 0.002),
    and the true advantage A = q - mean_j q (the sample version of (8.15), (8.18)),
@@ -111,11 +112,12 @@ def true_q(policy: FixedPolicy, theta, theta_dot, actions, rollouts: int = 24, h
     return ret.mean(-1)
 
 
-def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int):
-    """MLP q and v fitted by (8.14) and (8.16), semi-gradient TD, Adam 1e-3, minibatches of 256."""
+def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: FixedPolicy, consistency: float = 0.0):
+    """MLP q and v fitted by (8.14) and (8.16), semi-gradient TD, Adam 1e-3, minibatches of 256,
+    plus ``consistency`` times :func:`pg_ext.core.critics.consistency_penalty`."""
     import torch
 
-    from pg_ext.core.critics import make_q_critic, make_v_critic, q_td_loss, v_td_loss
+    from pg_ext.core.critics import consistency_penalty, make_q_critic, make_v_critic, q_td_loss, v_td_loss
 
     torch.manual_seed(seed)
     flat = {k: torch.as_tensor(v.reshape(-1, *v.shape[2:]), dtype=torch.float32) for k, v in data.items()}
@@ -129,6 +131,11 @@ def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int):
             loss = (q_td_loss(q, flat["obs"][idx], u[idx], flat["r"][idx], flat["next_obs"][idx], next_u[idx],
                               None, GAMMA)
                     + v_td_loss(v, flat["obs"][idx], flat["r"][idx], flat["next_obs"][idx], None, GAMMA))
+            if consistency > 0:
+                theta, theta_dot = flat["theta"][idx].numpy(), flat["theta_dot"][idx].numpy()
+                sampled = np.stack([policy(theta, theta_dot) for _ in range(8)])[..., None]
+                loss = loss + consistency * consistency_penalty(
+                    q, v, flat["obs"][idx], torch.as_tensor(sampled, dtype=torch.float32))
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -142,6 +149,7 @@ def correlation(estimate: np.ndarray, truth: np.ndarray) -> float:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, nargs="+", default=[30, 100])
+    parser.add_argument("--consistency", type=float, nargs="+", default=[0.0])
     parser.add_argument("--transitions", type=int, default=20_000)
     parser.add_argument("--states", type=int, default=200)
     parser.add_argument("--actions", type=int, default=6)
@@ -172,20 +180,26 @@ def main(argv: list[str] | None = None) -> None:
     obs_j = obs[:, None].expand(-1, args.actions, -1)
     u_j = torch.as_tensor(actions, dtype=torch.float32)[..., None]
     next_obs = torch.as_tensor(observe(next_theta, next_theta_dot), dtype=torch.float32)
-    for epochs in args.epochs:
-        start = time.perf_counter()
-        q, v = fit_critics(data, epochs, args.seed)
-        with torch.no_grad():
-            qs, vs, v_next = q(obs_j, u_j).numpy(), v(obs).numpy(), v(next_obs).numpy()
-        label = f"TD, {epochs} epochs ({time.perf_counter() - start:.0f} s)"
-        estimates = {
-            "q - v (8.17)": qs - vs[:, None],
-            "q - mean_j q(x, u_j) (8.18)": qs - qs.mean(1, keepdims=True),
-            "r + gamma v(x') - v(x) (A2C's)": reward + GAMMA * v_next - vs[:, None],
-        }
-        for name, a in estimates.items():
-            print(f"| {label} | {name} | {correlation(a, a_true):.3f} | {a.std():.3f} |")
+    for consistency in args.consistency:
+        for epochs in args.epochs:
+            start = time.perf_counter()
+            q, v = fit_critics(data, epochs, args.seed, policy, consistency)
+            with torch.no_grad():
+                qs, vs, v_next = q(obs_j, u_j).numpy(), v(obs).numpy(), v(next_obs).numpy()
+            label = f"TD, {epochs} epochs, consistency {consistency:g} ({time.perf_counter() - start:.0f} s)"
+            print_estimates(label, qs, vs, v_next, reward, a_true)
 
+
+def print_estimates(label: str, qs: np.ndarray, vs: np.ndarray, v_next: np.ndarray, reward: np.ndarray,
+                    a_true: np.ndarray) -> None:
+    """One table row per advantage estimate: its correlation with the true advantage, its std."""
+    estimates = {
+        "q - v (8.17)": qs - vs[:, None],
+        "q - mean_j q(x, u_j) (8.18)": qs - qs.mean(1, keepdims=True),
+        "r + gamma v(x') - v(x) (A2C's)": reward + GAMMA * v_next - vs[:, None],
+    }
+    for name, a in estimates.items():
+        print(f"| {label} | {name} | {correlation(a, a_true):.3f} | {a.std():.3f} |")
 
 if __name__ == "__main__":
     main()
