@@ -147,3 +147,24 @@ def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q():
     q1 = qa.true_q(qa.FixedPolicy(np.random.default_rng(0)), theta, theta_dot, actions, rollouts=3, horizon=1)
     np.testing.assert_allclose(q1, reward)
     np.testing.assert_allclose(reward[1, 0], -(2.0 ** 2 + 0.1 * 0.5 ** 2 + 0.001 * 2.0 ** 2))  # torque clipped at 2
+
+
+def test_merge_takes_new_ok_records_once_and_the_suite_then_skips_them(tmp_path):
+    from benchmarks.merge import merge
+    from benchmarks.runner import append_record
+
+    def record(key, status="ok"):
+        algo, task, seed, budget = key.split("|")
+        return {"key": key, "algorithm": algo, "task": task, "seed": int(seed), "budget": int(budget), "status": status}
+
+    into, a, b = tmp_path / "full", tmp_path / "a", tmp_path / "b"
+    append_record(into / "runs.jsonl", record("random|lqr/dean|0|400"))
+    append_record(a / "runs.jsonl", record("random|lqr/dean|0|400"))  # already there
+    append_record(a / "runs.jsonl", record("random|lqr/dean|1|400"))
+    append_record(b / "runs.jsonl", record("random|lqr/dean|1|400"))  # also in a: taken once
+    append_record(b / "runs.jsonl", record("sb3/PPO|lqr/dean|0|400", status="error"))
+    assert merge(into, [a, b]) == (1, 3)
+    assert [r["key"] for r in load_records(into / "runs.jsonl")] == ["random|lqr/dean|0|400", "random|lqr/dean|1|400"]
+    assert merge(into, [a, b]) == (0, 4)
+    with pytest.raises(FileNotFoundError, match="no run records"):
+        merge(into, [tmp_path / "missing"])

@@ -1,0 +1,49 @@
+"""Merge the run records of several results folders into one.
+
+    python -m benchmarks.merge --into benchmarks/results/full /tmp/full-a /tmp/full-b
+
+A long suite can be split over processes, sessions or machines (``--tasks``/``--algos``
+picking disjoint parts, each with its own ``--out``); this appends to ``<into>/runs.jsonl``
+the finished (``status: ok``) records of the sources whose run key is not there yet, in
+the sources' order, and prints how many it took and skipped. Failed records are never
+merged: a failed run is simply run again by the next suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .runner import append_record, load_records
+
+
+def merge(into: Path, sources: list[Path]) -> tuple[int, int]:
+    """Append the sources' new ok records to ``into/runs.jsonl``; return (merged, skipped)."""
+    target = into / "runs.jsonl"
+    have = {r["key"] for r in load_records(target)}
+    merged = skipped = 0
+    for source in sources:
+        path = source / "runs.jsonl"
+        if not path.exists():
+            raise FileNotFoundError(f"no run records in {source} (looked for {path})")
+        for record in load_records(path):
+            if record.get("status") != "ok" or record["key"] in have:
+                skipped += 1
+                continue
+            append_record(target, record)
+            have.add(record["key"])
+            merged += 1
+    return merged, skipped
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--into", type=Path, required=True, help="the results folder to add to")
+    parser.add_argument("sources", type=Path, nargs="+", help="results folders to take records from")
+    args = parser.parse_args(argv)
+    merged, skipped = merge(args.into, args.sources)
+    print(f"merged {merged} records into {args.into / 'runs.jsonl'} ({skipped} skipped: already there or not ok)")
+
+
+if __name__ == "__main__":
+    main()
