@@ -12,7 +12,8 @@ fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
    penalty (v(x) - mean_j q(x, u_j))^2 (8 sampled actions) added to the fit,
 3. computes the true q(x, u_j) at 200 of the visited states for 6 sampled actions each
    by Monte-Carlo rollouts of the same policy (24 per pair, 60 steps: gamma^60 < 0.002),
-   and the true advantage A = q - mean_j q (the sample version of (8.15), (8.18)),
+   the true v(x) = E_u[q(x, u)] (8.15) the same way (48 first actions from the policy x
+   12 rollouts), and the true advantage A = q - v (8.18),
 4. prints the correlation with A of the estimates: q - v (8.17), q - mean_j q(x, u_j)
    ((8.18)'s right-hand side, the constraint E_u[a] = 0 imposed on the fitted q), and
    A2C's one-sample r + gamma v(x') - v(x).
@@ -98,8 +99,9 @@ def collect(policy: FixedPolicy, n_transitions: int, rng: np.random.Generator) -
     return out
 
 
-def true_q(policy: FixedPolicy, theta, theta_dot, actions, rollouts: int = 24, horizon: int = 60) -> np.ndarray:
-    """Monte-Carlo q(x, u_j) for states (S,) and actions (S, J): (S, J)."""
+def true_q(policy: FixedPolicy, theta, theta_dot, actions, rollouts: int = 24, horizon: int = 60
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Monte-Carlo q(x, u_j) for states (S,) and actions (S, J), and its standard error: (S, J) each."""
     shape = (*actions.shape, rollouts)
     th_ = np.broadcast_to(theta[:, None, None], shape).copy()
     thd = np.broadcast_to(theta_dot[:, None, None], shape).copy()
@@ -109,7 +111,16 @@ def true_q(policy: FixedPolicy, theta, theta_dot, actions, rollouts: int = 24, h
         discount *= GAMMA
         th_, thd, r = pendulum_step(th_, thd, policy(th_, thd))
         ret = ret + discount * r
-    return ret.mean(-1)
+    return ret.mean(-1), ret.std(-1, ddof=1) / np.sqrt(rollouts)
+
+
+def true_v(policy: FixedPolicy, theta, theta_dot, first_actions: int = 48, rollouts: int = 12
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Monte-Carlo v(x) = E_u[q(x, u)] (8.15) for states (S,), first actions from the policy, and its
+    standard error (from the spread over the first actions and the rollouts)."""
+    actions = policy(np.repeat(theta[:, None], first_actions, 1), np.repeat(theta_dot[:, None], first_actions, 1))
+    q, se = true_q(policy, theta, theta_dot, actions, rollouts)
+    return q.mean(1), np.sqrt(q.var(1, ddof=1) / first_actions + (se ** 2).mean(1) / first_actions)
 
 
 def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: FixedPolicy, consistency: float = 0.0):
@@ -166,13 +177,18 @@ def main(argv: list[str] | None = None) -> None:
     pick = rng.choice(data["r"].size, args.states, replace=False)
     theta, theta_dot = data["theta"].reshape(-1)[pick], data["theta_dot"].reshape(-1)[pick]
     actions = policy.mean(theta, theta_dot)[:, None] + POLICY_STD * rng.standard_normal((args.states, args.actions))
-    q_true = true_q(policy, theta, theta_dot, actions)
-    a_true = q_true - q_true.mean(1, keepdims=True)
+    q_true, q_se = true_q(policy, theta, theta_dot, actions)
+    v_true, v_se = true_v(policy, theta, theta_dot)
+    a_true = q_true - v_true[:, None]
+    # the Monte-Carlo noise in a_true caps the correlation even a perfect estimate could reach
+    noise = (q_se ** 2).mean() + (v_se ** 2).mean()
+    ceiling = np.sqrt(max(0.0, 1.0 - noise / a_true.var()))
     next_theta, next_theta_dot, reward = pendulum_step(theta[:, None], theta_dot[:, None], actions)
 
     print(f"Pendulum-v1, fixed policy, gamma {GAMMA}: {data['r'].size:,} transitions, {args.states} states x "
-          f"{args.actions} actions; std over states of the true v: {q_true.mean(1).std():.2f}; std of the true "
-          f"advantage: {a_true.std():.3f}")
+          f"{args.actions} actions; std over states of the true v: {v_true.std():.2f}; std of the true "
+          f"advantage: {a_true.std():.3f}; correlation the Monte-Carlo noise leaves to a perfect estimate: "
+          f"{ceiling:.3f}")
     print()
     print("| critic fit | estimate of the advantage | correlation with the true advantage | std of the estimate |")
     print("|---|---|---:|---:|")

@@ -144,8 +144,9 @@ def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q():
     theta, theta_dot = np.array([0.3, -2.0]), np.array([1.0, 0.5])
     actions = np.array([[0.5, -1.0], [2.5, 0.0]])
     _, _, reward = qa.pendulum_step(theta[:, None], theta_dot[:, None], actions)
-    q1 = qa.true_q(qa.FixedPolicy(np.random.default_rng(0)), theta, theta_dot, actions, rollouts=3, horizon=1)
+    q1, se = qa.true_q(qa.FixedPolicy(np.random.default_rng(0)), theta, theta_dot, actions, rollouts=3, horizon=1)
     np.testing.assert_allclose(q1, reward)
+    np.testing.assert_allclose(se, 0.0, atol=1e-12)  # one deterministic step: no Monte-Carlo noise
     np.testing.assert_allclose(reward[1, 0], -(2.0 ** 2 + 0.1 * 0.5 ** 2 + 0.001 * 2.0 ** 2))  # torque clipped at 2
 
 
