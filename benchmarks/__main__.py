@@ -39,17 +39,49 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
+def estimated_seconds(spec, records: list[dict]) -> float | None:
+    """A guess at a run's wall time from finished records: the mean of the same (algorithm,
+    task, budget), else the algorithm's mean seconds per budgeted env step times the budget,
+    else None. Records made under load make it an over-estimate for an idle machine."""
+    ok = [r for r in records if r.get("status") == "ok" and r.get("wall_seconds") and r.get("budget")]
+    same = [r["wall_seconds"] for r in ok
+            if (r["algorithm"], r["task"], r["budget"]) == (spec.algorithm, spec.task, spec.budget)]
+    if same:
+        return sum(same) / len(same)
+    per_step = [r["wall_seconds"] / r["budget"] for r in ok if r["algorithm"] == spec.algorithm]
+    if per_step:
+        return sum(per_step) / len(per_step) * spec.budget
+    return None
+
+
 def pending_table(specs, out: Path) -> str:
-    """The specs without a successful record in ``out/runs.jsonl``, counted per task and algorithm."""
-    from collections import Counter
+    """The specs without a successful record in ``out/runs.jsonl``, counted per task and algorithm,
+    with the hours they may take (:func:`estimated_seconds`, one worker)."""
+    from collections import Counter, defaultdict
 
     from .runner import load_records
 
-    done = {r["key"] for r in load_records(out / "runs.jsonl") if r.get("status") == "ok"}
-    todo = Counter((s.task, s.algorithm, s.budget) for s in specs if s.key not in done)
-    lines = [f"{sum(todo.values())} of {len(specs)} runs to go in {out}", "",
-             "| task | algorithm | budget | runs to go |", "|---|---|---:|---:|"]
-    lines += [f"| {t} | {a} | {b:,} | {n} |" for (t, a, b), n in sorted(todo.items())]
+    records = load_records(out / "runs.jsonl")
+    done = {r["key"] for r in records if r.get("status") == "ok"}
+    todo = Counter()
+    hours: dict = defaultdict(float)
+    unknown = Counter()
+    for s in specs:
+        if s.key in done:
+            continue
+        group = (s.task, s.algorithm, s.budget)
+        todo[group] += 1
+        seconds = estimated_seconds(s, records)
+        if seconds is None:
+            unknown[group] += 1
+        else:
+            hours[group] += seconds / 3600
+    total = sum(hours.values())
+    lines = [f"{sum(todo.values())} of {len(specs)} runs to go in {out}; estimated {total:.1f} hours of one worker "
+             f"for the {sum(todo.values()) - sum(unknown.values())} with a record to go by", "",
+             "| task | algorithm | budget | runs to go | estimated hours |", "|---|---|---:|---:|---:|"]
+    lines += [f"| {t} | {a} | {b:,} | {n} | {'?' if unknown[(t, a, b)] else f'{hours[(t, a, b)]:.2f}'} |"
+              for (t, a, b), n in sorted(todo.items())]
     return "\n".join(lines)
 
 

@@ -132,7 +132,19 @@ def test_dry_run_counts_the_runs_still_to_go(tmp_path):
                                          + json.dumps({"key": specs[1].key, "status": "error"}) + "\n")
     text = pending_table(specs, tmp_path)
     assert text.startswith("3 of 4 runs to go")
-    assert "| classic/Pendulum-v1 | random | 400 | 1 |" in text and "| classic/Pendulum-v1 | sb3/A2C | 400 | 2 |" in text
+    assert "| classic/Pendulum-v1 | random | 400 | 1 | ? |" in text
+    assert "| classic/Pendulum-v1 | sb3/A2C | 400 | 2 | ? |" in text
+
+
+def test_dry_run_estimates_hours_from_finished_records():
+    from benchmarks.__main__ import estimated_seconds
+
+    spec = RunSpec("sb3/A2C", "mujoco/Hopper-v5", 0, 200_000, EvalSchedule(every=20_000))
+    rec = dict(status="ok", algorithm="sb3/A2C", task="mujoco/Swimmer-v5", budget=100_000, wall_seconds=50.0)
+    assert estimated_seconds(spec, [rec]) == pytest.approx(100.0)  # the algorithm's seconds per step x budget
+    same = dict(rec, task="mujoco/Hopper-v5", budget=200_000, wall_seconds=30.0)
+    assert estimated_seconds(spec, [rec, same, dict(same, wall_seconds=50.0)]) == pytest.approx(40.0)
+    assert estimated_seconds(spec, [dict(rec, algorithm="sb3/PPO")]) is None
 
 
 def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q():
