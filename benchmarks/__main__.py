@@ -57,30 +57,27 @@ def estimated_seconds(spec, records: list[dict]) -> float | None:
 def pending_table(specs, out: Path) -> str:
     """The specs without a successful record in ``out/runs.jsonl``, counted per task and algorithm,
     with the hours they may take (:func:`estimated_seconds`, one worker)."""
-    from collections import Counter, defaultdict
+    from collections import Counter
 
     from .runner import load_records
 
     records = load_records(out / "runs.jsonl")
     done = {r["key"] for r in records if r.get("status") == "ok"}
     todo = Counter()
-    hours: dict = defaultdict(float)
-    unknown = Counter()
+    first = {}
     for s in specs:
-        if s.key in done:
-            continue
-        group = (s.task, s.algorithm, s.budget)
-        todo[group] += 1
-        seconds = estimated_seconds(s, records)
-        if seconds is None:
-            unknown[group] += 1
-        else:
-            hours[group] += seconds / 3600
+        if s.key not in done:
+            group = (s.task, s.algorithm, s.budget)
+            todo[group] += 1
+            first.setdefault(group, s)
+    per_run = {group: estimated_seconds(spec, records) for group, spec in first.items()}  # alike within a group
+    hours = {g: n * per_run[g] / 3600 for g, n in todo.items() if per_run[g] is not None}
+    unknown = {g: n for g, n in todo.items() if per_run[g] is None}
     total = sum(hours.values())
     lines = [f"{sum(todo.values())} of {len(specs)} runs to go in {out}; estimated {total:.1f} hours of one worker "
              f"for the {sum(todo.values()) - sum(unknown.values())} with a record to go by", "",
              "| task | algorithm | budget | runs to go | estimated hours |", "|---|---|---:|---:|---:|"]
-    lines += [f"| {t} | {a} | {b:,} | {n} | {'?' if unknown[(t, a, b)] else f'{hours[(t, a, b)]:.2f}'} |"
+    lines += [f"| {t} | {a} | {b:,} | {n} | {'?' if (t, a, b) in unknown else f'{hours[(t, a, b)]:.2f}'} |"
               for (t, a, b), n in sorted(todo.items())]
     return "\n".join(lines)
 

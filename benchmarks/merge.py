@@ -4,8 +4,8 @@
 
 A long suite can be split over processes, sessions or machines (``--tasks``/``--algos``
 picking disjoint parts, each with its own ``--out``); this appends to ``<into>/runs.jsonl``
-the finished (``status: ok``) records of the sources whose run key is not there yet, in
-the sources' order, and prints how many it took and skipped. Failed records are never
+the finished (``status: ok``) records of the sources whose run key has no ok record there
+yet (a failed record does not block its rerun), in the sources' order, and prints how many it took and skipped. Failed records are never
 merged: a failed run is simply run again by the next suite.
 """
 
@@ -20,7 +20,7 @@ from .runner import append_record, load_records
 def merge(into: Path, sources: list[Path]) -> tuple[int, int]:
     """Append the sources' new ok records to ``into/runs.jsonl``; return (merged, skipped)."""
     target = into / "runs.jsonl"
-    have = {r["key"] for r in load_records(target)}
+    have = {r["key"] for r in load_records(target) if r.get("status") == "ok"}  # a failed run may be replaced
     merged = skipped = 0
     for source in sources:
         path = source / "runs.jsonl"

@@ -5,7 +5,8 @@
 A diagnostic for QVAC (8.17), which did not learn Pendulum in the budgets tried. For one
 fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
 
-1. collects ``--transitions`` on-policy steps (200-step episodes from random starts),
+1. collects ``--transitions`` on-policy steps (rounded down to whole 200-step episodes
+   from random starts),
 2. fits MLP critics q(x, u) and v(x) to them with the TD losses of (8.14) and (8.16)
    (:func:`pg_ext.core.critics.q_td_loss`, :func:`~pg_ext.core.critics.v_td_loss`, Adam,
    ``--epochs`` passes), as QVAC does, with ``--consistency`` times QVAC's consistency
@@ -16,7 +17,13 @@ fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
    12 rollouts), and the true advantage A = q - v (8.18),
 4. prints the correlation with A of the estimates: q - v (8.17), q - mean_j q(x, u_j)
    ((8.18)'s right-hand side, the constraint E_u[a] = 0 imposed on the fitted q), and
-   A2C's one-sample r + gamma v(x') - v(x).
+   A2C's TD error r + gamma v(x') - v(x) (Pendulum is deterministic, so with an exact v
+   it would equal q - v: it measures v alone).
+
+The penalty's gradient (both critics move, as in QVAC) includes Var_u[q] / M, which
+also flattens q across actions: the very dependence measured here. The rollouts are cut
+at 60 steps (gamma^60 < 0.002; up to ~0.3 in absolute terms where |v| ~ 160, mostly
+cancelling in q - v).
 
 The dynamics are gymnasium's Pendulum-v1, vectorised in numpy so that the rollouts can
 start from given states; they are checked against ``gymnasium.make("Pendulum-v1")`` first.
@@ -49,7 +56,7 @@ def observe(theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(theta), np.sin(theta), theta_dot], axis=-1)
 
 
-def check_against_gymnasium(steps: int = 50) -> None:
+def check_against_gymnasium(steps: int = 100) -> None:
     """Raise if the numpy dynamics differ from gymnasium's Pendulum-v1."""
     import gymnasium as gym
 
@@ -57,8 +64,8 @@ def check_against_gymnasium(steps: int = 50) -> None:
     env.reset(seed=0)
     theta, theta_dot = (float(s) for s in env.unwrapped.state)
     rng = np.random.default_rng(0)
-    for _ in range(steps):
-        u = rng.uniform(-3, 3)
+    for k in range(steps):
+        u = rng.uniform(-3, 3) if k < steps // 2 else 3.0  # then one way, past the torque and speed clips
         obs, reward, *_ = env.step(np.array([u], dtype=np.float32))
         theta, theta_dot, r = pendulum_step(np.array(theta), np.array(theta_dot), np.array(u))
         if not (np.allclose(obs, observe(theta, theta_dot), atol=1e-4) and abs(reward - r) < 1e-4):
@@ -119,8 +126,9 @@ def true_v(policy: FixedPolicy, theta, theta_dot, first_actions: int = 48, rollo
     """Monte-Carlo v(x) = E_u[q(x, u)] (8.15) for states (S,), first actions from the policy, and its
     standard error (from the spread over the first actions and the rollouts)."""
     actions = policy(np.repeat(theta[:, None], first_actions, 1), np.repeat(theta_dot[:, None], first_actions, 1))
-    q, se = true_q(policy, theta, theta_dot, actions, rollouts)
-    return q.mean(1), np.sqrt(q.var(1, ddof=1) / first_actions + (se ** 2).mean(1) / first_actions)
+    q, _ = true_q(policy, theta, theta_dot, actions, rollouts)
+    # the spread of the estimated q over first actions holds the rollout noise already
+    return q.mean(1), np.sqrt(q.var(1, ddof=1) / first_actions)
 
 
 def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: FixedPolicy, consistency: float = 0.0):
@@ -176,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     data = collect(policy, args.transitions, rng)
     pick = rng.choice(data["r"].size, args.states, replace=False)
     theta, theta_dot = data["theta"].reshape(-1)[pick], data["theta_dot"].reshape(-1)[pick]
-    actions = policy.mean(theta, theta_dot)[:, None] + POLICY_STD * rng.standard_normal((args.states, args.actions))
+    actions = policy(np.repeat(theta[:, None], args.actions, 1), np.repeat(theta_dot[:, None], args.actions, 1))
     q_true, q_se = true_q(policy, theta, theta_dot, actions)
     v_true, v_se = true_v(policy, theta, theta_dot)
     a_true = q_true - v_true[:, None]
@@ -212,10 +220,11 @@ def print_estimates(label: str, qs: np.ndarray, vs: np.ndarray, v_next: np.ndarr
     estimates = {
         "q - v (8.17)": qs - vs[:, None],
         "q - mean_j q(x, u_j) (8.18)": qs - qs.mean(1, keepdims=True),
-        "r + gamma v(x') - v(x) (A2C's)": reward + GAMMA * v_next - vs[:, None],
+        "r + gamma v(x') - v(x) (A2C's TD error)": reward + GAMMA * v_next - vs[:, None],
     }
     for name, a in estimates.items():
         print(f"| {label} | {name} | {correlation(a, a_true):.3f} | {a.std():.3f} |")
+
 
 if __name__ == "__main__":
     main()

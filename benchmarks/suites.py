@@ -24,7 +24,7 @@ class Suite:
     evaluations: int = 5  # evaluation points along the budget
     eval_episodes: int = 3
     final_episodes: int = 5
-    algorithm_budgets: dict[str, int] = field(default_factory=dict)  # a multiple of the task budget
+    algorithm_budgets: dict[str, float] = field(default_factory=dict)  # a multiple of the task budget
     run_budgets: dict[tuple[str, str], int] = field(default_factory=dict)  # (algorithm, task): env steps
 
     def budget(self, algorithm: str, task: str) -> int:

@@ -147,19 +147,26 @@ def test_dry_run_estimates_hours_from_finished_records():
     assert estimated_seconds(spec, [dict(rec, algorithm="sb3/PPO")]) is None
 
 
-def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q():
+def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q(monkeypatch):
     """benchmarks.qvac_advantage: its numpy dynamics are gymnasium's Pendulum-v1, and its
-    Monte-Carlo q of a zero-noise policy over one step is the exact one-step reward."""
+    Monte-Carlo q of a noise-free policy over two steps is r_0 + gamma r_1, with no error."""
     from benchmarks import qvac_advantage as qa
 
     qa.check_against_gymnasium()
-    theta, theta_dot = np.array([0.3, -2.0]), np.array([1.0, 0.5])
+    monkeypatch.setattr(qa, "POLICY_STD", 0.0)
+    policy = qa.FixedPolicy(np.random.default_rng(0))
+    theta, theta_dot = np.array([0.3, 2.0]), np.array([1.0, 7.9])
     actions = np.array([[0.5, -1.0], [2.5, 0.0]])
-    _, _, reward = qa.pendulum_step(theta[:, None], theta_dot[:, None], actions)
-    q1, se = qa.true_q(qa.FixedPolicy(np.random.default_rng(0)), theta, theta_dot, actions, rollouts=3, horizon=1)
-    np.testing.assert_allclose(q1, reward)
-    np.testing.assert_allclose(se, 0.0, atol=1e-12)  # one deterministic step: no Monte-Carlo noise
-    np.testing.assert_allclose(reward[1, 0], -(2.0 ** 2 + 0.1 * 0.5 ** 2 + 0.001 * 2.0 ** 2))  # torque clipped at 2
+    th1, thd1, r0 = qa.pendulum_step(theta[:, None], theta_dot[:, None], actions)
+    _, _, r1 = qa.pendulum_step(th1, thd1, policy.mean(th1, thd1))
+    q, se = qa.true_q(policy, theta, theta_dot, actions, rollouts=3, horizon=2)
+    np.testing.assert_allclose(q, r0 + qa.GAMMA * r1)
+    np.testing.assert_allclose(se, 0.0, atol=1e-12)
+    # the reward of the first step, by hand: torque clipped at 2
+    np.testing.assert_allclose(r0[1, 0], -(2.0 ** 2 + 0.1 * 7.9 ** 2 + 0.001 * 2.0 ** 2))
+    assert thd1[1, 0] == 8.0  # 7.9 + (15 sin(2) + 6) 0.05 > 8: the speed clip
+    v, v_se = qa.true_v(policy, theta, theta_dot, first_actions=4, rollouts=2)
+    np.testing.assert_allclose(v_se, 0.0, atol=1e-12)
 
 
 def test_merge_takes_new_ok_records_once_and_the_suite_then_skips_them(tmp_path):
@@ -179,5 +186,9 @@ def test_merge_takes_new_ok_records_once_and_the_suite_then_skips_them(tmp_path)
     assert merge(into, [a, b]) == (1, 3)
     assert [r["key"] for r in load_records(into / "runs.jsonl")] == ["random|lqr/dean|0|400", "random|lqr/dean|1|400"]
     assert merge(into, [a, b]) == (0, 4)
+    failed_here = tmp_path / "failed"
+    append_record(failed_here / "runs.jsonl", record("random|lqr/dean|2|400", status="error"))
+    append_record(a / "runs.jsonl", record("random|lqr/dean|2|400"))
+    assert merge(failed_here, [a]) == (3, 0)  # the ok record replaces the failed one in the count
     with pytest.raises(FileNotFoundError, match="no run records"):
         merge(into, [tmp_path / "missing"])
