@@ -174,6 +174,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--actions", type=int, default=6)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.transitions < EPISODE:
+        parser.error(f"--transitions must be at least one {EPISODE}-step episode; got {args.transitions}")
+    if not 1 <= args.states <= args.transitions // EPISODE * EPISODE:
+        parser.error(f"--states must be between 1 and the {args.transitions // EPISODE * EPISODE} transitions "
+                     f"collected; got {args.states}")
+    if args.actions < 2 or min(args.epochs) < 1 or min(args.consistency) < 0:
+        parser.error("--actions must be >= 2, --epochs >= 1 and --consistency >= 0")
 
     import torch
 

@@ -192,3 +192,11 @@ def test_merge_takes_new_ok_records_once_and_the_suite_then_skips_them(tmp_path)
     assert merge(failed_here, [a]) == (3, 0)  # the ok record replaces the failed one in the count
     with pytest.raises(FileNotFoundError, match="no run records"):
         merge(into, [tmp_path / "missing"])
+
+
+def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
+    from benchmarks import qvac_advantage as qa
+
+    with pytest.raises(SystemExit):
+        qa.main(["--transitions", "400", "--states", "1000"])
+    assert "--states must be between 1 and the 400 transitions collected; got 1000" in capsys.readouterr().err
