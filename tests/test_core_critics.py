@@ -26,14 +26,17 @@ from pg_ext.core.critics import (
     advantage,
     advantage_actor_loss,
     batch_next_actions,
+    clipped_surrogate_loss,
     consistency_penalty,
     least_squares_fit,
     lstd_q,
     lstd_v,
     make_q_critic,
     make_v_critic,
+    q_target_loss,
     q_td_loss,
     quadratic_features,
+    v_target_loss,
     v_td_loss,
 )
 from pg_ext.core.score import LinearGaussianPolicy
@@ -260,3 +263,53 @@ def test_advantage_actor_loss_is_the_masked_mean_of_minus_a_log_pi():
     torch.testing.assert_close(logp.grad, -torch.where(mask, adv.detach(), torch.zeros(())) / 5)
     normalized, _, _ = advantage_actor_loss(logp.detach(), adv, mask, normalize=True)
     assert normalized.item() == pytest.approx(17 / 5 / std.item())
+
+
+def test_clipped_surrogate_first_step_is_the_8_17_gradient():
+    """At theta = theta_old (ratio 1) the clipped surrogate's gradient in the log-probabilities
+    equals advantage_actor_loss's, i.e. minus the (8.17) estimate."""
+    logp = torch.tensor([-1.0, -2.0, -0.5, -3.0], requires_grad=True)
+    adv = torch.tensor([2.0, -1.0, 0.5, 3.0])
+    loss, clip_fraction = clipped_surrogate_loss(logp, logp.detach(), adv, 0.2)
+    loss.backward()
+    reference = logp.detach().clone().requires_grad_(True)
+    advantage_actor_loss(reference, adv)[0].backward()
+    torch.testing.assert_close(logp.grad, reference.grad)
+    assert loss.item() == pytest.approx(-adv.mean().item())
+    assert clip_fraction.item() == 0.0
+
+
+def test_clipped_surrogate_stops_the_gradient_outside_the_trust_region():
+    """ratio = exp(logp - old): a sample with a > 0 and ratio > 1 + eps (or a < 0 and ratio <
+    1 - eps) gives no gradient; inside the region the gradient is -ratio a / N."""
+    old = torch.zeros(4)
+    logp = torch.log(torch.tensor([1.5, 0.5, 1.1, 0.9])).requires_grad_(True)
+    adv = torch.tensor([1.0, -1.0, 1.0, -2.0])
+    loss, clip_fraction = clipped_surrogate_loss(logp, old, adv, 0.2)
+    loss.backward()
+    ratio = logp.detach().exp()
+    expected = torch.tensor([0.0, 0.0, -ratio[2] * 1.0 / 4, -ratio[3] * -2.0 / 4])
+    torch.testing.assert_close(logp.grad, expected)
+    assert clip_fraction.item() == pytest.approx(0.5)
+    # min(1.5, 1.2) + min(0.5 * -1, 0.8 * -1) + 1.1 + min(0.9 * -2, 0.8 * -2)
+    assert loss.item() == pytest.approx(-(1.2 - 0.8 + 1.1 - 1.8) / 4)
+    unclipped, _ = clipped_surrogate_loss(logp.detach(), old, adv, None)
+    assert unclipped.item() == pytest.approx(-(ratio * adv).mean().item())
+    with pytest.raises(ValueError, match="clip_range must be > 0"):
+        clipped_surrogate_loss(logp, old, adv, 0.0)
+
+
+def test_target_losses_are_the_mse_and_train_the_critic_only():
+    torch.manual_seed(0)
+    q, v = make_q_critic("mlp", 3, 2, hidden_sizes=[8]), make_v_critic("mlp", 3, hidden_sizes=[8])
+    obs = torch.randn(5, 3, requires_grad=True)
+    actions, targets = torch.randn(5, 2), torch.randn(5)
+    lq, lv = q_target_loss(q, obs, actions, targets), v_target_loss(v, obs, targets)
+    torch.testing.assert_close(lq, ((q(obs, actions) - targets) ** 2).mean())
+    torch.testing.assert_close(lv, ((v(obs) - targets) ** 2).mean())
+    (lq + lv).backward()
+    assert obs.grad is None
+    assert all(p.grad is not None for p in list(q.parameters()) + list(v.parameters()))
+    mask = torch.tensor([1.0, 1.0, 0.0, 0.0, 1.0])
+    masked = v_target_loss(v, obs, targets, mask)
+    torch.testing.assert_close(masked, ((v(obs) - targets)[mask > 0] ** 2).mean())

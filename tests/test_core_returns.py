@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from pg_ext.core.returns import discounted_return, finite_horizon_return, reward_to_go, td_targets
+from pg_ext.core.returns import discounted_return, finite_horizon_return, lambda_returns, reward_to_go, \
+    td_targets
 
 REWARDS = [[1.0, 2.0, 3.0], [0.0, 0.0, 4.0]]
 # gamma = 0.5: 1 + 0.5 * 2 + 0.25 * 3 = 2.75 and 0.25 * 4 = 1.0
@@ -111,3 +112,57 @@ def test_td_targets_reject_shape_mismatch():
         td_targets(np.zeros(3), np.zeros(2), np.zeros(3, dtype=bool), 0.9)
     with pytest.raises(ValueError, match="terminated"):
         td_targets(np.zeros(3), np.zeros(3), np.zeros(2, dtype=bool), 0.9)
+
+
+def _n_step_mixture(rewards, next_values, gamma, lam):
+    """G^lambda of one unterminated segment by its definition: (1 - lam) sum_n lam^(n-1) G^(n)
+    over the n-step returns that fit, and lam^(L-k-1) times the longest one."""
+    L = len(rewards)
+    out = []
+    for k in range(L):
+        def n_step(n):
+            return sum(gamma ** j * rewards[k + j] for j in range(n)) + gamma ** n * next_values[k + n - 1]
+        longest = L - k
+        g = sum((1 - lam) * lam ** (n - 1) * n_step(n) for n in range(1, longest))
+        out.append(g + lam ** (longest - 1) * n_step(longest))
+    return np.array(out)
+
+
+def test_lambda_returns_are_the_mixture_of_n_step_returns():
+    rng = np.random.default_rng(0)
+    rewards, next_values = rng.normal(size=6), rng.normal(size=6)
+    ends = np.array([0, 0, 0, 0, 0, 1], bool)
+    no_term = np.zeros(6, bool)
+    for lam in (0.0, 0.5, 0.95, 1.0):
+        np.testing.assert_allclose(lambda_returns(rewards, next_values, ends, no_term, 0.9, lam),
+                                   _n_step_mixture(rewards, next_values, 0.9, lam), atol=1e-12)
+    # lam = 0 is the one-step target of (8.14)/(8.16); lam = 1 the reward-to-go plus a bootstrap
+    np.testing.assert_allclose(lambda_returns(rewards, next_values, ends, no_term, 0.9, 0.0),
+                               td_targets(rewards, next_values, no_term, 0.9), atol=1e-12)
+    np.testing.assert_allclose(lambda_returns(rewards, next_values, ends, no_term, 0.9, 1.0),
+                               reward_to_go(rewards, 0.9) + 0.9 ** np.arange(6, 0, -1) * next_values[-1], atol=1e-12)
+
+
+def test_lambda_returns_restart_at_segment_ends_and_stop_at_terminations():
+    """Two segments on one axis (ends after step 2 and 5): each is its own mixture; a terminated
+    end drops the bootstrap, so its last target is r alone. Torch in, torch out."""
+    rng = np.random.default_rng(1)
+    rewards, next_values = rng.normal(size=6), rng.normal(size=6)
+    ends = np.array([0, 0, 1, 0, 0, 1], bool)
+    terminated = np.array([0, 0, 1, 0, 0, 0], bool)
+    out = lambda_returns(torch.tensor(rewards), torch.tensor(next_values), torch.tensor(ends),
+                         torch.tensor(terminated), 0.8, 0.7)
+    assert isinstance(out, torch.Tensor) and out.dtype == torch.float64
+    first_values = next_values[:3].copy()
+    first_values[2] = 0.0  # terminated: no value after the end
+    np.testing.assert_allclose(out[:3].numpy(), _n_step_mixture(rewards[:3], first_values, 0.8, 0.7), atol=1e-12)
+    np.testing.assert_allclose(out[3:].numpy(), _n_step_mixture(rewards[3:], next_values[3:], 0.8, 0.7), atol=1e-12)
+    assert out[2].item() == pytest.approx(rewards[2])
+
+
+def test_lambda_returns_name_bad_input():
+    r = np.zeros(3)
+    with pytest.raises(ValueError, match="lam must be in"):
+        lambda_returns(r, r, np.zeros(3, bool), np.zeros(3, bool), 0.9, 1.5)
+    with pytest.raises(ValueError, match="next_values must have the shape"):
+        lambda_returns(r, np.zeros(4), np.zeros(3, bool), np.zeros(3, bool), 0.9, 0.5)

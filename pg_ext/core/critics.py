@@ -10,8 +10,13 @@
   quadratic): :func:`lstd_q`, :func:`lstd_v` (LSTD, the fixed point of semi-gradient TD, or
   the literal least-squares argmin of (8.14)/(8.16)), and :func:`least_squares_fit` for
   plain regression on given targets (e.g. Monte-Carlo returns).
+- regression on given targets for SGD-fitted critics: :func:`q_target_loss`,
+  :func:`v_target_loss` (e.g. on :func:`pg_ext.core.returns.lambda_returns`).
 - :func:`advantage` a = q - v (8.17, 8.18) and :func:`consistency_penalty`, the chapter's
   "can you think of a way?" for E_{u ~ pi}[a(x, u)] = 0, via (8.15).
+- the actor's losses: :func:`advantage_actor_loss` (8.17) and
+  :func:`clipped_surrogate_loss`, its clipped importance-weighted form for several steps
+  on one batch (PPO, the chapter's 8.6 discussion).
 
 Shapes: any leading batch shape; observations ``(..., obs_dim)``, actions
 ``(..., act_dim)``, rewards and flags ``(...)``. Critics return ``(...)``.
@@ -37,6 +42,9 @@ __all__ = [
     "make_q_critic",
     "make_v_critic",
     "advantage_actor_loss",
+    "clipped_surrogate_loss",
+    "q_target_loss",
+    "v_target_loss",
     "linear_features",
     "quadratic_features",
     "batch_next_actions",
@@ -349,6 +357,25 @@ def _flat(t: torch.Tensor, trailing: int) -> torch.Tensor:
     return t.reshape(-1, *t.shape[t.ndim - trailing:]) if trailing else t.reshape(-1)
 
 
+def q_target_loss(critic: QCritic, obs, actions, targets, mask=None) -> torch.Tensor:
+    """Regression of q on given targets: mean_k (q(x_k, u_k) - y_k)^2, ``y`` held fixed.
+
+    With y the TD(lambda) targets of :func:`pg_ext.core.returns.lambda_returns` this is the
+    multi-step relative of (8.14) (``lam = 0`` and a v bootstrap: the one-step target
+    r + gamma v(x')). Inputs and targets are detached: gradients reach the critic only.
+    """
+    obs, actions = _as_tensor_like(obs, _ref(critic)), _as_tensor_like(actions, _ref(critic))
+    pred = critic(obs, actions)
+    return _masked_mean((pred - _as_tensor_like(targets, pred)) ** 2, mask)
+
+
+def v_target_loss(critic: VCritic, obs, targets, mask=None) -> torch.Tensor:
+    """Regression of v on given targets: mean_k (v(x_k) - y_k)^2, the relative of (8.16) that
+    :func:`q_target_loss` is of (8.14)."""
+    pred = critic(_as_tensor_like(obs, _ref(critic)))
+    return _masked_mean((pred - _as_tensor_like(targets, pred)) ** 2, mask)
+
+
 @torch.no_grad()
 def lstd_q(critic: QCritic, obs, actions, rewards, next_obs, next_actions, terminated=None, gamma: float = 0.99, *,
            mask=None, method: str = "lstd", ridge: float = 0.0) -> torch.Tensor:
@@ -457,6 +484,37 @@ def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask
         advantages = advantages / std.clamp(min=1e-8)
     loss = -torch.where(valid, log_probs * advantages, torch.zeros_like(log_probs)).sum() / count
     return loss, mean, std
+
+
+def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
+                           clip_range: float | None = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+    """The clipped surrogate of PPO (Schulman et al. 2017, eq. 7), minus, for several actor steps
+    on one batch of (8.17).
+
+    With rho = u_theta(u | x) / u_theta_old(u | x) for the batch's actions u ~ u_theta_old,
+    the loss is -(1/N) sum min(rho a, clip(rho, 1 - eps, 1 + eps) a). At theta = theta_old
+    (rho = 1) its gradient is minus the estimate of (8.17), that of
+    :func:`advantage_actor_loss`; after the first step rho reweights the old samples to the
+    new policy, and the clip removes the incentive to move rho beyond [1 - eps, 1 + eps]:
+    the trust region that the chapter's discussion (8.6, items 4-5) names TRPO and PPO for.
+    ``clip_range=None`` leaves rho unclipped (plain importance weighting).
+
+    :param log_probs: log u_theta(u | x) under the current parameters, ``(N,)``
+    :param old_log_probs: the same under the parameters that sampled u (detached), ``(N,)``
+    :param advantages: a(x, u), ``(N,)`` (detached)
+    :param clip_range: eps > 0, or None
+    :return: ``(loss, fraction of samples whose ratio was clipped)``
+    """
+    if clip_range is not None and not clip_range > 0:
+        raise ValueError(f"clip_range must be > 0 or None; got {clip_range}")
+    advantages = advantages.detach()
+    ratio = torch.exp(log_probs - old_log_probs.detach())
+    surrogate = ratio * advantages
+    if clip_range is None:
+        return -surrogate.mean(), torch.zeros((), dtype=ratio.dtype)
+    clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * advantages
+    clip_fraction = ((ratio - 1.0).abs() > clip_range).to(ratio.dtype).mean().detach()
+    return -torch.min(surrogate, clipped).mean(), clip_fraction
 
 
 def consistency_penalty(q_critic: QCritic, v_critic: VCritic, obs: torch.Tensor, sampled_actions: torch.Tensor, *,

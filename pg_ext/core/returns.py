@@ -1,4 +1,5 @@
-"""Returns of trajectories: R(tau) (8.2), the finite-horizon return, reward-to-go (8.12), TD targets.
+"""Returns of trajectories: R(tau) (8.2), the finite-horizon return, reward-to-go (8.12), TD and
+lambda-return targets.
 
 Conventions shared by every function here:
 
@@ -187,3 +188,57 @@ def td_targets(rewards, next_values, terminated, gamma: float):
     mask = _mask_like(terminated, rewards, "terminated")
     alive = (~mask).to(rewards.dtype) if _is_tensor(rewards) else (~mask).astype(rewards.dtype)
     return rewards + gamma * alive * next_values
+
+
+def lambda_returns(rewards, next_values, ends, terminated, gamma: float, lam: float):
+    """TD(lambda) targets: G_k = r_k + gamma (1 - term_k) [(1 - lam) v(x_{k+1}) + lam G_{k+1}].
+
+    A regression target for v(x_k), and for q(x_k, u_k) (by (8.13) and (8.15),
+    q(x_k, u_k) = E[r_k + gamma v(x_{k+1})], so the same bootstrap applies), that mixes the
+    one-step targets of (8.14)/(8.16) (``lam = 0``: exactly :func:`td_targets`) with the
+    sampled rewards of the rest of the segment (``lam = 1``: the discounted reward-to-go
+    (8.12) plus gamma^(L-k) v at the segment's end). Sutton and Barto, ch. 12; the
+    generalized advantage estimator (Schulman et al. 2016) is G_k - v(x_k).
+
+    ``ends[..., k]`` marks the last step of a segment (an episode's end or the rollout's
+    cut): the recursion does not carry G_{k+1} across it and bootstraps from
+    ``next_values[..., k]`` instead, unless ``terminated[..., k]`` zeroes the bootstrap.
+    Several segments may follow each other along the time axis.
+
+    :param rewards: shape ``(..., T)``, time last; numpy or torch.
+    :param next_values: v(x_{k+1}), the shape of ``rewards`` (at a segment's last step the
+        value of its final observation).
+    :param ends: boolean mask of the shape of ``rewards``.
+    :param terminated: boolean mask of the shape of ``rewards``.
+    :param gamma: discount factor in [0, 1].
+    :param lam: the trace parameter lambda in [0, 1].
+    :return: shape ``(..., T)``, same type as ``rewards``.
+    """
+    torch = _torch()
+    rewards = _as_float_rewards(rewards)
+    gamma = _check_gamma(gamma)
+    if not 0.0 <= float(lam) <= 1.0:
+        raise ValueError(f"lam must be in [0, 1]; got {lam}")
+    lam = float(lam)
+    is_torch = _is_tensor(rewards)
+    if is_torch and not _is_tensor(next_values):
+        next_values = torch.as_tensor(np.asarray(next_values), dtype=rewards.dtype, device=rewards.device)
+    elif not is_torch:
+        next_values = next_values.detach().cpu().numpy() if _is_tensor(next_values) else np.asarray(next_values)
+    if tuple(next_values.shape) != tuple(rewards.shape):
+        raise ValueError(f"next_values must have the shape of rewards {tuple(rewards.shape)}; "
+                         f"got {tuple(next_values.shape)}")
+    end = _mask_like(ends, rewards, "ends")
+    term = _mask_like(terminated, rewards, "terminated")
+    to_float = (lambda m: m.to(rewards.dtype)) if is_torch else (lambda m: m.astype(rewards.dtype))
+    alive, cut = to_float(~term), to_float(end)
+    T = rewards.shape[-1]
+    out = [None] * T
+    following = next_values[..., T - 1]  # G_{k+1}; unused where the segment ends at k
+    for k in range(T - 1, -1, -1):
+        # where the segment ends at k there is no G_{k+1}: bootstrap from v(x_{k+1}) alone
+        carry = cut[..., k] * next_values[..., k] + (1 - cut[..., k]) * following
+        boot = (1 - lam) * next_values[..., k] + lam * carry
+        following = rewards[..., k] + gamma * alive[..., k] * boot
+        out[k] = following
+    return torch.stack(out, dim=-1) if is_torch else np.stack(out, axis=-1)
