@@ -1,20 +1,30 @@
 # pg_ext QVAC (separate fitted Q and V critics, advantage q - v, (8.13)-(8.18)) through its
-# SB3 class. No zoo entry exists; ours. Large rollouts and long critic fits, because the
-# advantage q - v is only as good as the critics. Neither these nor the class defaults
-# (n_steps 200, 10 critic epochs) make QVAC learn Pendulum well in 100k-200k steps: with the
-# defaults it stayed at a random policy's return; with these its deterministic return rose
-# only a little above the untrained policy's (see the session notes of issue #4).
-# `python -m benchmarks.qvac_advantage` shows the weak point: the advantage q - v of two
-# separately fitted MLP critics correlates 0.06-0.16 with Pendulum's true advantage.
+# SB3 class. No zoo entry exists; ours. The settings that learn Pendulum (issue #4, session 4):
+# both critics regress on TD(lambda) targets (critic_target: lambda) and the actor takes 10
+# passes of 64-sample steps on PPO's clipped surrogate of (8.17) per rollout, at PPO's
+# update sizes (zoo: Pendulum 4 x 1024 steps per update, MuJoCo 512 per env).
+# The one-step form (the class defaults: TD(0) fits (8.14)/(8.16), one (8.17) step per
+# rollout) did not learn Pendulum in 100k-1M steps: `python -m benchmarks.qvac_advantage
+# --consistency 0 1 --epochs 30 100` measures why, for a fixed policy: q - v of two
+# one-step-fitted MLP critics correlates 0.03-0.17 with the true advantage without the
+# consistency penalty, 0.36-0.68 with consistency_coef 1 (ceiling 0.92).
 algorithm: sb3/QVAC
 default:
   policy: MlpPolicy
   n_envs: 4
-  n_steps: 1000
-  n_critic_epochs: 20
-  normalize_advantage: true
-  consistency_coef: 1.0
-  learning_rate: 3.0e-3
   normalize: true
+  rollout: steps
+  n_steps: 512
+  learning_rate: 3.0e-4
+  critic_learning_rate: 1.0e-3
+  n_critic_epochs: 10
+  critic_batch_size: 64
+  critic_target: lambda
+  gae_lambda: 0.95
+  n_actor_epochs: 10
+  actor_batch_size: 64
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  normalize_advantage: true
 tasks:
-  classic/Pendulum-v1: {gamma: 0.9, policy_kwargs: {log_std_init: -1.0}}
+  classic/Pendulum-v1: {gamma: 0.9, n_steps: 1024, learning_rate: 1.0e-3, normalize: false}

@@ -479,7 +479,8 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
 
     def _transitions(self, counted_only: bool = False, next_actions: bool = False) -> dict[str, th.Tensor]:
         """The rollout's transitions, flat: ``obs``, ``actions``, ``rewards``, ``next_obs``,
-        ``terminated`` (and ``next_actions`` when asked: u_{k+1} from the batch, (8.14), and for
+        ``terminated``, ``ends`` (a segment's last step; segments follow each other in order),
+        (and ``next_actions`` when asked: u_{k+1} from the batch, (8.14), and for
         a segment's last transition a fresh sample of the policy at its final observation).
 
         A segment that ends by the time limit or by the rollout's end bootstraps from its
@@ -493,8 +494,10 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         next_obs[rows, L - 1] = p["final_obs"]
         terminated = th.zeros(n, T, dtype=th.bool, device=mask.device)
         terminated[rows, L - 1] = p["terminated"]
+        ends = th.zeros(n, T, dtype=th.bool, device=mask.device)
+        ends[rows, L - 1] = True
         out = dict(obs=p["obs"][mask], actions=p["actions"][mask], rewards=p["rewards"][mask],
-                   next_obs=next_obs[mask], terminated=terminated[mask])
+                   next_obs=next_obs[mask], terminated=terminated[mask], ends=ends[mask])
         if next_actions:
             final_u = self.policy.sample(p["final_obs"], self.rng.generator)
             final_u = final_u.reshape(n, -1).to(p["actions"].dtype)

@@ -7,8 +7,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from pg_ext.core.critics import CRITIC_KINDS, advantage, advantage_moments, consistency_penalty, make_q_critic, \
-    make_v_critic, q_td_loss, v_td_loss
+from pg_ext.core.critics import CRITIC_KINDS, advantage, advantage_moments, clipped_surrogate_loss, \
+    consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, v_target_loss, v_td_loss
+from pg_ext.core.returns import lambda_returns
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
 
 from .ac_policies import ActorPolicy
@@ -17,6 +18,7 @@ from .pg import EpisodicOnPolicyAlgorithm
 __all__ = ["QVAC"]
 
 ROLLOUTS = ("episodes", "steps")
+CRITIC_TARGETS = ("td", "lambda")
 
 
 class QVAC(EpisodicOnPolicyAlgorithm):
@@ -41,11 +43,26 @@ class QVAC(EpisodicOnPolicyAlgorithm):
          (:func:`pg_ext.core.critics.consistency_penalty`);
 
        both bootstrap through the time limit (and the rollout's end) and not through a
-       termination; a segment's last next action is sampled from the policy;
+       termination; a segment's last next action is sampled from the policy.
+       ``critic_target="lambda"`` fits both critics instead to the TD(lambda) targets of
+       :func:`pg_ext.core.returns.lambda_returns` (bootstrapped with v, computed once per
+       update before the fit): ``gae_lambda = 0`` is the one-step target
+       r + gamma v(x') of (8.16) for both, larger values mix in the sampled rewards of the
+       rest of the segment (the chapter's 8.6 item 3: the fits are not solved to
+       completion, and one-step targets propagate reward information one step per fit);
     3. step the actor along (8.17), (1/n) sum_i sum_k a(x_k^i, u_k^i) grad log u_theta(u_k^i | x_k^i)
        with a = q - v (:func:`pg_ext.core.critics.advantage`, after the fit), summed per
        segment by :func:`pg_ext.core.score.weighted_trajectory_scores` and averaged over the
        rollout's n segments. Steps are weighted alike (no gamma^k state discount).
+       With ``n_actor_epochs > 1`` or a ``clip_range`` the actor instead takes
+       ``n_actor_epochs`` passes of minibatch steps on PPO's clipped surrogate of (8.17)
+       (:func:`pg_ext.core.critics.clipped_surrogate_loss`; its first step's gradient is
+       (8.17)'s, averaged over steps rather than segments): several steps per batch with a
+       trust region, the remedy the chapter's 8.6 items 4-5 point to.
+
+    On ``classic/Pendulum-v1`` the one-step form (the defaults) did not learn in 100k-1M
+    steps; ``critic_target="lambda"`` with ``n_actor_epochs=10``, ``actor_batch_size=64``,
+    ``clip_range=0.2`` does (see ``tests/test_sb3_learning.py``).
 
     Discrete actions enter the critics one-hot. QVAC owns its critics ``q_critic`` and
     ``v_critic`` and their optimizers ``q_optimizer`` and ``v_optimizer``; all four are
@@ -68,6 +85,13 @@ class QVAC(EpisodicOnPolicyAlgorithm):
     :param critic_batch_size: minibatch size of the critics' SGD
     :param normalize_advantage: divide the advantages by their std over the rollout
         (:func:`pg_ext.core.critics.advantage_moments`; not centred, a step-size choice)
+    :param critic_target: ``"td"``, the one-step targets of (8.14)/(8.16), or ``"lambda"``,
+        TD(lambda) targets bootstrapped with v for both critics
+    :param gae_lambda: lambda of ``critic_target="lambda"``, in [0, 1]
+    :param n_actor_epochs: passes of actor steps over each rollout; 1 with no ``clip_range``
+        is the single (8.17) step
+    :param actor_batch_size: minibatch size of those steps (None: the whole rollout)
+    :param clip_range: PPO's epsilon for the clipped surrogate (None: unclipped ratio)
     :param consistency_coef: weight of the consistency penalty (0: off)
     :param n_consistency_samples: actions M sampled per state for the penalty
     :param critic_kwargs: passed to :func:`pg_ext.core.critics.make_q_critic` and
@@ -98,6 +122,11 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         n_critic_epochs: int = 10,
         critic_batch_size: int = 256,
         normalize_advantage: bool = False,
+        critic_target: str = "td",
+        gae_lambda: float = 0.95,
+        n_actor_epochs: int = 1,
+        actor_batch_size: int | None = None,
+        clip_range: float | None = None,
         consistency_coef: float = 0.0,
         n_consistency_samples: int = 8,
         critic_kwargs: dict[str, Any] | None = None,
@@ -115,6 +144,15 @@ class QVAC(EpisodicOnPolicyAlgorithm):
             raise ValueError(f"QVAC: unknown rollout {rollout!r}; known: {ROLLOUTS}")
         if critic not in CRITIC_KINDS:
             raise ValueError(f"QVAC: unknown critic {critic!r}; known: {CRITIC_KINDS}")
+        if critic_target not in CRITIC_TARGETS:
+            raise ValueError(f"QVAC: unknown critic_target {critic_target!r}; known: {CRITIC_TARGETS}")
+        if not 0.0 <= gae_lambda <= 1.0:
+            raise ValueError(f"QVAC: gae_lambda must be in [0, 1]; got {gae_lambda}")
+        if int(n_actor_epochs) < 1 or (actor_batch_size is not None and int(actor_batch_size) < 1):
+            raise ValueError(f"QVAC: n_actor_epochs and actor_batch_size must be >= 1; got {n_actor_epochs} and "
+                             f"{actor_batch_size}")
+        if clip_range is not None and not clip_range > 0:
+            raise ValueError(f"QVAC: clip_range must be > 0 or None; got {clip_range}")
         if consistency_coef < 0 or int(n_consistency_samples) < 1:
             raise ValueError(f"QVAC: consistency_coef must be >= 0 and n_consistency_samples >= 1; got "
                              f"{consistency_coef} and {n_consistency_samples}")
@@ -129,6 +167,11 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         self.critic = critic
         self.critic_learning_rate = critic_learning_rate
         self.normalize_advantage = bool(normalize_advantage)
+        self.critic_target = critic_target
+        self.gae_lambda = float(gae_lambda)
+        self.n_actor_epochs = int(n_actor_epochs)
+        self.actor_batch_size = None if actor_batch_size is None else int(actor_batch_size)
+        self.clip_range = None if clip_range is None else float(clip_range)
         self.consistency_coef = float(consistency_coef)
         self.n_consistency_samples = int(n_consistency_samples)
         self.critic_kwargs = dict(critic_kwargs or {})
@@ -149,18 +192,35 @@ class QVAC(EpisodicOnPolicyAlgorithm):
 
     # ---- the update ----------------------------------------------------------------------
 
+    def lambda_targets(self, tr: dict[str, th.Tensor]) -> th.Tensor:
+        """TD(lambda) targets of the flat transitions ``tr`` (see :meth:`_transitions`),
+        bootstrapped with v as it stands (:func:`pg_ext.core.returns.lambda_returns`)."""
+        with th.no_grad():
+            next_v = self.v_critic(tr["next_obs"])
+        return lambda_returns(tr["rewards"], next_v, tr["ends"], tr["terminated"], self.gamma, self.gae_lambda)
+
     def _fit_critics(self) -> dict[str, float]:
-        """Warm-started SGD on (8.14) + (8.16) (+ the consistency penalty) over the rollout."""
-        tr = self._transitions(counted_only=False, next_actions=True)
+        """Warm-started SGD on (8.14) + (8.16), or on TD(lambda) targets (``critic_target``), plus
+        the consistency penalty, over the rollout."""
+        one_step = self.critic_target == "td"
+        tr = self._transitions(counted_only=False, next_actions=one_step)
         enc = self.policy.encode_actions
-        u, u_next = enc(tr["actions"]), enc(tr["next_actions"])
+        u = enc(tr["actions"])
+        if one_step:
+            u_next = enc(tr["next_actions"])
+        else:
+            targets = self.lambda_targets(tr)
 
         def step(idx: th.Tensor) -> dict[str, th.Tensor]:
             obs = tr["obs"][idx]
-            q_loss = q_td_loss(self.q_critic, obs, u[idx], tr["rewards"][idx], tr["next_obs"][idx], u_next[idx],
-                               tr["terminated"][idx], self.gamma)
-            v_loss = v_td_loss(self.v_critic, obs, tr["rewards"][idx], tr["next_obs"][idx], tr["terminated"][idx],
-                               self.gamma)
+            if one_step:
+                q_loss = q_td_loss(self.q_critic, obs, u[idx], tr["rewards"][idx], tr["next_obs"][idx], u_next[idx],
+                                   tr["terminated"][idx], self.gamma)
+                v_loss = v_td_loss(self.v_critic, obs, tr["rewards"][idx], tr["next_obs"][idx],
+                                   tr["terminated"][idx], self.gamma)
+            else:
+                q_loss = q_target_loss(self.q_critic, obs, u[idx], targets[idx])
+                v_loss = v_target_loss(self.v_critic, obs, targets[idx])
             loss = q_loss + v_loss
             out = {"q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
             if self.consistency_coef > 0:
@@ -197,15 +257,52 @@ class QVAC(EpisodicOnPolicyAlgorithm):
                                             p["advantage"])
         return scores.mean(0), ParamLayout.of(params)
 
+    def _surrogate_steps(self, obs: th.Tensor, actions: th.Tensor, advantages: th.Tensor) -> dict[str, float]:
+        """``n_actor_epochs`` shuffled passes of minibatch steps on the clipped surrogate of (8.17)
+        (:func:`pg_ext.core.critics.clipped_surrogate_loss`), the advantages held fixed."""
+        with th.no_grad():
+            old_log_probs = self.policy(obs).log_prob(actions)
+        n = len(advantages)
+        batch = self.actor_batch_size or n
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        clip_fractions, norms = [], []
+        for _ in range(self.n_actor_epochs):
+            perm = self.rng.permutation(n).to(self.device)
+            for start in range(0, n, batch):
+                idx = perm[start:start + batch]
+                dist = self.policy(obs[idx])
+                loss, clip_fraction = clipped_surrogate_loss(dist.log_prob(actions[idx]), old_log_probs[idx],
+                                                             advantages[idx], self.clip_range)
+                if self.ent_coef:
+                    loss = loss - self.ent_coef * dist.entropy().mean()
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                norm = th.nn.utils.clip_grad_norm_(params, self.max_grad_norm or float("inf"))
+                self.policy.optimizer.step()
+                clip_fractions.append(float(clip_fraction))
+                norms.append(float(norm))
+        with th.no_grad():
+            dist = self.policy(obs)
+            approx_kl = float((old_log_probs - dist.log_prob(actions)).mean())
+            info = {"entropy": float(dist.entropy().mean()), "policy_grad_norm": sum(norms) / len(norms),
+                    "clip_fraction": sum(clip_fractions) / len(clip_fractions), "approx_kl": approx_kl}
+        if not self.policy.discrete:
+            info["std"] = float(self.policy.log_std.exp().mean().detach())
+        return info
+
     def train(self) -> None:
-        """One update: fit q and v (8.14, 8.16), then one actor step along (8.17)."""
+        """One update: fit q and v (8.14, 8.16, or TD(lambda)), then one actor step along (8.17),
+        or ``n_actor_epochs`` passes on its clipped surrogate."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         info = self._fit_critics()
         p = self.advantage_weights()
-        grad_J, layout = self.actor_gradient(p)
         real = p["mask"] > 0
-        info.update(self._ascent_step(grad_J, layout, p["obs"][real]))
+        if self.n_actor_epochs == 1 and self.clip_range is None:
+            grad_J, layout = self.actor_gradient(p)
+            info.update(self._ascent_step(grad_J, layout, p["obs"][real]))
+        else:
+            info.update(self._surrogate_steps(p["obs"][real], p["actions"][real], p["advantage"][real]))
         a = p["advantage"][real]
         info.update(advantage_mean=float(a.mean()), advantage_std=float(a.std()) if a.numel() > 1 else 0.0,
                     n_episodes=self.rollout_buffer.n_episodes, batch_steps=int(real.sum()))
