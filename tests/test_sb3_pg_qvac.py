@@ -620,8 +620,9 @@ def test_qvac_learns_pendulum():
     episodes >= -400 after 49,152 env steps (12 updates). The untrained policy: about -1200;
     SB3's PPO with the zoo's settings (no gSDE) measured -118 at 53k here.
 
-    Measured (seeds 0-3, 49,152 steps): SEED_SCORES. The one-step form (the defaults) stays near
-    -1100 to -1400 in 100k-1M steps."""
+    Measured with this evaluation: seed 0 -131.5 (-870 at 32k steps), seed 1 -128.4 (-115 at
+    32k); about 13 min each with 4-5 jobs sharing 2 cores. The one-step form (the defaults)
+    stayed at -1100 to -1400 in 100k-1M steps."""
     model = QVAC("MlpPolicy", make_vec_env(PENDULUM, 4, seed=0), gamma=0.9, rollout="steps", n_steps=1024,
                  n_critic_epochs=10, critic_batch_size=64, critic_learning_rate=1e-3, learning_rate=1e-3,
                  critic_target="lambda", gae_lambda=0.95, n_actor_epochs=10, actor_batch_size=64, clip_range=0.2,
