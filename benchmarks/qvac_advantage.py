@@ -1,8 +1,9 @@
 """How close QVAC's advantage estimate q - v comes to the true advantage, on Pendulum.
 
-    python -m benchmarks.qvac_advantage [--epochs 30 100] [--consistency 0 1] [--transitions 20000]
+    python -m benchmarks.qvac_advantage [--epochs 30 100] [--consistency 0 1] [--lam 0.95]
+                                        [--transitions 20000]
 
-A diagnostic for QVAC (8.17), which did not learn Pendulum in the budgets tried. For one
+A diagnostic for QVAC (8.17), whose one-step form does not learn Pendulum. For one
 fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
 
 1. collects ``--transitions`` on-policy steps (rounded down to whole 200-step episodes
@@ -10,7 +11,9 @@ fixed Gaussian policy u ~ N(-0.5 sin(theta) - 0.2 theta_dot, 0.37^2) it
 2. fits MLP critics q(x, u) and v(x) to them with the TD losses of (8.14) and (8.16)
    (:func:`pg_ext.core.critics.q_td_loss`, :func:`~pg_ext.core.critics.v_td_loss`, Adam,
    ``--epochs`` passes), as QVAC does, with ``--consistency`` times QVAC's consistency
-   penalty (v(x) - mean_j q(x, u_j))^2 (8 sampled actions) added to the fit,
+   penalty (v(x) - mean_j q(x, u_j))^2 (8 sampled actions) added to the fit; with
+   ``--lam`` both critics regress on TD(lambda) targets instead, QVAC's
+   ``critic_target="lambda"``,
 3. computes the true q(x, u_j) at 200 of the visited states for 6 sampled actions each
    by Monte-Carlo rollouts of the same policy (24 per pair, 60 steps: gamma^60 < 0.002),
    the true v(x) = E_u[q(x, u)] (8.15) the same way (48 first actions from the policy x
@@ -131,12 +134,18 @@ def true_v(policy: FixedPolicy, theta, theta_dot, first_actions: int = 48, rollo
     return q.mean(1), np.sqrt(q.var(1, ddof=1) / first_actions)
 
 
-def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: FixedPolicy, consistency: float = 0.0):
+def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: FixedPolicy, consistency: float = 0.0,
+                lam: float | None = None):
     """MLP q and v fitted by (8.14) and (8.16), semi-gradient TD, Adam 1e-3, minibatches of 256,
-    plus ``consistency`` times :func:`pg_ext.core.critics.consistency_penalty`."""
+    plus ``consistency`` times :func:`pg_ext.core.critics.consistency_penalty`. With ``lam``
+    both regress instead on TD(lambda) targets (:func:`pg_ext.core.returns.lambda_returns`,
+    bootstrapped with v, recomputed at the start of every epoch), as QVAC's
+    ``critic_target="lambda"`` does once per update."""
     import torch
 
-    from pg_ext.core.critics import consistency_penalty, make_q_critic, make_v_critic, q_td_loss, v_td_loss
+    from pg_ext.core.critics import consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, \
+        v_target_loss, v_td_loss
+    from pg_ext.core.returns import lambda_returns
 
     torch.manual_seed(seed)
     flat = {k: torch.as_tensor(v.reshape(-1, *v.shape[2:]), dtype=torch.float32) for k, v in data.items()}
@@ -145,11 +154,22 @@ def fit_critics(data: dict[str, np.ndarray], epochs: int, seed: int, policy: Fix
     v = make_v_critic("mlp", 3, hidden_sizes=[64, 64])
     optimizer = torch.optim.Adam([*q.parameters(), *v.parameters()], lr=1e-3)
     n = len(flat["r"])
+    rewards = torch.as_tensor(data["r"], dtype=torch.float32)
+    ends = torch.zeros(rewards.shape, dtype=torch.bool)
+    ends[:, -1] = True  # each episode is cut by the time limit: bootstrap there
     for _ in range(epochs):
+        if lam is not None:
+            with torch.no_grad():
+                next_v = v(flat["next_obs"]).reshape(rewards.shape)
+            targets = lambda_returns(rewards, next_v, ends, torch.zeros_like(ends), GAMMA, lam).reshape(-1)
         for idx in torch.randperm(n).split(256):
-            loss = (q_td_loss(q, flat["obs"][idx], u[idx], flat["r"][idx], flat["next_obs"][idx], next_u[idx],
-                              None, GAMMA)
-                    + v_td_loss(v, flat["obs"][idx], flat["r"][idx], flat["next_obs"][idx], None, GAMMA))
+            if lam is None:
+                loss = (q_td_loss(q, flat["obs"][idx], u[idx], flat["r"][idx], flat["next_obs"][idx], next_u[idx],
+                                  None, GAMMA)
+                        + v_td_loss(v, flat["obs"][idx], flat["r"][idx], flat["next_obs"][idx], None, GAMMA))
+            else:
+                loss = q_target_loss(q, flat["obs"][idx], u[idx], targets[idx]) + v_target_loss(
+                    v, flat["obs"][idx], targets[idx])
             if consistency > 0:
                 theta, theta_dot = flat["theta"][idx].numpy(), flat["theta_dot"][idx].numpy()
                 sampled = np.stack([policy(theta, theta_dot) for _ in range(8)])[..., None]
@@ -169,6 +189,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, nargs="+", default=[30, 100])
     parser.add_argument("--consistency", type=float, nargs="+", default=[0.0])
+    parser.add_argument("--lam", type=float, nargs="+", default=None,
+                        help="fit the critics to TD(lambda) targets with these lambdas (default: one-step TD)")
     parser.add_argument("--transitions", type=int, default=20_000)
     parser.add_argument("--states", type=int, default=200)
     parser.add_argument("--actions", type=int, default=6)
@@ -181,6 +203,8 @@ def main(argv: list[str] | None = None) -> None:
                      f"collected; got {args.states}")
     if args.actions < 2 or min(args.epochs) < 1 or min(args.consistency) < 0:
         parser.error("--actions must be >= 2, --epochs >= 1 and --consistency >= 0")
+    if args.lam is not None and not all(0 <= lam <= 1 for lam in args.lam):
+        parser.error(f"--lam must be in [0, 1]; got {args.lam}")
 
     import torch
 
@@ -211,14 +235,17 @@ def main(argv: list[str] | None = None) -> None:
     obs_j = obs[:, None].expand(-1, args.actions, -1)
     u_j = torch.as_tensor(actions, dtype=torch.float32)[..., None]
     next_obs = torch.as_tensor(observe(next_theta, next_theta_dot), dtype=torch.float32)
-    for consistency in args.consistency:
-        for epochs in args.epochs:
-            start = time.perf_counter()
-            q, v = fit_critics(data, epochs, args.seed, policy, consistency)
-            with torch.no_grad():
-                qs, vs, v_next = q(obs_j, u_j).numpy(), v(obs).numpy(), v(next_obs).numpy()
-            label = f"TD, {epochs} epochs, consistency {consistency:g} ({time.perf_counter() - start:.0f} s)"
-            print_estimates(label, qs, vs, v_next, reward, a_true)
+    for lam in args.lam or [None]:
+        for consistency in args.consistency:
+            for epochs in args.epochs:
+                start = time.perf_counter()
+                q, v = fit_critics(data, epochs, args.seed, policy, consistency, lam)
+                with torch.no_grad():
+                    qs, vs, v_next = q(obs_j, u_j).numpy(), v(obs).numpy(), v(next_obs).numpy()
+                target = "TD" if lam is None else f"TD({lam:g})"
+                label = (f"{target}, {epochs} epochs, consistency {consistency:g} "
+                         f"({time.perf_counter() - start:.0f} s)")
+                print_estimates(label, qs, vs, v_next, reward, a_true)
 
 
 def print_estimates(label: str, qs: np.ndarray, vs: np.ndarray, v_next: np.ndarray, reward: np.ndarray,

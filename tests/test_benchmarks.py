@@ -200,3 +200,6 @@ def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
     with pytest.raises(SystemExit):
         qa.main(["--transitions", "400", "--states", "1000"])
     assert "--states must be between 1 and the 400 transitions collected; got 1000" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        qa.main(["--lam", "0.5", "1.5"])
+    assert "--lam must be in [0, 1]; got [0.5, 1.5]" in capsys.readouterr().err

@@ -62,7 +62,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
 
     On ``classic/Pendulum-v1`` the one-step form (the defaults) did not learn in 100k-1M
     steps; ``critic_target="lambda"`` with ``n_actor_epochs=10``, ``actor_batch_size=64``,
-    ``clip_range=0.2`` does (see ``tests/test_sb3_learning.py``).
+    ``clip_range=0.2`` does (``test_qvac_learns_pendulum`` in ``tests/test_sb3_pg_qvac.py``).
 
     Discrete actions enter the critics one-hot. QVAC owns its critics ``q_critic`` and
     ``v_critic`` and their optimizers ``q_optimizer`` and ``v_optimizer``; all four are
