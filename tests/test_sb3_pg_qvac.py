@@ -614,19 +614,20 @@ def test_qvac_learns_lqr():
 
 @pytest.mark.slow
 def test_qvac_learns_pendulum():
-    """QVAC with TD(lambda)-fitted MLP critics (critic_target="lambda", lambda 0.95) and 10 passes
-    of 64-sample clipped-surrogate actor steps per rollout (PPO's update sizes: 4 envs x 1024
-    steps, 10 critic epochs, Adam 1e-3, gamma 0.9) on Pendulum-v1: mean over 10 deterministic
-    episodes >= -400 after 49,152 env steps (12 updates). The untrained policy: about -1200;
-    SB3's PPO with the zoo's settings (no gSDE) measured -118 at 53k here.
+    """QVAC with the chapter's critics (MLP q by (8.14), v by (8.16), 10 epochs of 64-sample SGD)
+    and an actor that takes 10 passes of 64-sample clipped-surrogate steps per rollout (PPO's
+    update sizes: 4 envs x 1024 steps, Adam 1e-3, gamma 0.9) on Pendulum-v1: mean over 10
+    deterministic episodes >= -400 after 49,152 env steps (12 updates). The untrained policy:
+    about -1200; SB3's PPO with the zoo's settings (no gSDE) measured -118 at 53k here.
 
-    Measured with this evaluation: seed 0 -131.5 (-870 at 32k steps), seed 1 -128.4 (-115 at
-    32k); about 13 min each with 4-5 jobs sharing 2 cores. The one-step form (the defaults)
+    Measured with this evaluation: seed 0 -92.4 (-131.7 at 32k steps), seed 1 -131.1 (-130.7 at
+    32k); with critic_target="lambda" (lambda 0.95) instead: -131.5 and -128.4. About 16 min
+    each with 4-5 jobs sharing 2 cores. With one (8.17) step per rollout (the defaults) QVAC
     stayed at -1100 to -1400 in 100k-1M steps."""
     model = QVAC("MlpPolicy", make_vec_env(PENDULUM, 4, seed=0), gamma=0.9, rollout="steps", n_steps=1024,
                  n_critic_epochs=10, critic_batch_size=64, critic_learning_rate=1e-3, learning_rate=1e-3,
-                 critic_target="lambda", gae_lambda=0.95, n_actor_epochs=10, actor_batch_size=64, clip_range=0.2,
-                 max_grad_norm=0.5, normalize_advantage=True, policy_kwargs=dict(log_std_init=0.0), seed=0)
+                 n_actor_epochs=10, actor_batch_size=64, clip_range=0.2, max_grad_norm=0.5,
+                 normalize_advantage=True, policy_kwargs=dict(log_std_init=0.0), seed=0)
     model.learn(49_152)
     mean, _ = evaluate_policy(model, make_vec_env(PENDULUM, 1, seed=1000), n_eval_episodes=10, deterministic=True)
     assert mean >= -400, mean

@@ -1,10 +1,10 @@
 # pg_ext QVAC (separate fitted Q and V critics, advantage q - v, (8.13)-(8.18)) through its
 # SB3 class. No zoo entry exists; ours. The settings that learn Pendulum (issue #4, session 4):
-# both critics regress on TD(lambda) targets (critic_target: lambda) and the actor takes 10
-# passes of 64-sample steps on PPO's clipped surrogate of (8.17) per rollout, at PPO's
-# update sizes (zoo: Pendulum 4 x 1024 steps per update, MuJoCo 512 per env).
-# The one-step form (the class defaults: TD(0) fits (8.14)/(8.16), one (8.17) step per
-# rollout) did not learn Pendulum in 100k-1M steps: `python -m benchmarks.qvac_advantage
+# the chapter's critics, q by (8.14) and v by (8.16), and an actor that takes 10 passes of
+# 64-sample steps on PPO's clipped surrogate of (8.17) per rollout, at PPO's update sizes
+# (zoo: Pendulum 4 x 1024 steps per update, MuJoCo 512 per env).
+# With one (8.17) step per rollout (the class defaults) QVAC did not learn Pendulum in
+# 100k-1M steps: `python -m benchmarks.qvac_advantage
 # --consistency 0 1 --epochs 30 100` measures why, for a fixed policy: q - v of two
 # one-step-fitted MLP critics correlates 0.03-0.17 with the true advantage without the
 # consistency penalty, 0.36-0.68 with consistency_coef 1 (ceiling 0.92).
@@ -19,8 +19,6 @@ default:
   critic_learning_rate: 1.0e-3
   n_critic_epochs: 10
   critic_batch_size: 64
-  critic_target: lambda
-  gae_lambda: 0.95
   n_actor_epochs: 10
   actor_batch_size: 64
   clip_range: 0.2

@@ -60,9 +60,10 @@ class QVAC(EpisodicOnPolicyAlgorithm):
        (8.17)'s, averaged over steps rather than segments): several steps per batch with a
        trust region, the remedy the chapter's 8.6 items 4-5 point to.
 
-    On ``classic/Pendulum-v1`` the one-step form (the defaults) did not learn in 100k-1M
-    steps; ``critic_target="lambda"`` with ``n_actor_epochs=10``, ``actor_batch_size=64``,
-    ``clip_range=0.2`` does (``test_qvac_learns_pendulum`` in ``tests/test_sb3_pg_qvac.py``).
+    On ``classic/Pendulum-v1`` one (8.17) step per rollout (the defaults) did not learn in
+    100k-1M steps; ``n_actor_epochs=10``, ``actor_batch_size=64``, ``clip_range=0.2`` with the
+    same critics does (``test_qvac_learns_pendulum`` in ``tests/test_sb3_pg_qvac.py``), and so
+    does ``critic_target="lambda"`` with them.
 
     Discrete actions enter the critics one-hot. QVAC owns its critics ``q_critic`` and
     ``v_critic`` and their optimizers ``q_optimizer`` and ``v_optimizer``; all four are
