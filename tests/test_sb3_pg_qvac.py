@@ -621,9 +621,10 @@ def test_qvac_learns_pendulum():
     about -1200; SB3's PPO with the zoo's settings (no gSDE) measured -118 at 53k here.
 
     Measured: this test -132.1, 48-50 s on an idle core. The same settings trained in 16k-step
-    learn() calls, evaluated between them (not bit-identical to one call): seed 0 -92.4 (-131.7 at 32k steps), seed 1 -131.1
-    (-130.7 at 32k); with critic_target="lambda" (lambda 0.95): -131.5 and -128.4. With one
-    (8.17) step per rollout (the defaults) QVAC stayed at -1100 to -1400 in 100k-1M steps."""
+    learn() calls, evaluated between them (not bit-identical to one call): seed 0 -92.4
+    (-131.7 at 32k steps), seed 1 -131.1 (-130.7 at 32k); with critic_target="lambda"
+    (lambda 0.95): -131.5 and -128.4. With one (8.17) step per rollout (the defaults) QVAC
+    stayed at -1100 to -1400 in 100k-1M steps."""
     model = QVAC("MlpPolicy", make_vec_env(PENDULUM, 4, seed=0), gamma=0.9, rollout="steps", n_steps=1024,
                  n_critic_epochs=10, critic_batch_size=64, critic_learning_rate=1e-3, learning_rate=1e-3,
                  n_actor_epochs=10, actor_batch_size=64, clip_range=0.2, max_grad_norm=0.5,
