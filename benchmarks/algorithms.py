@@ -146,6 +146,9 @@ def _torchrl_actor_critic(env, hidden: list[int]):
         raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = spec.shape[-1]
+    # one sub-env's bounds: a batched env's spec has a leading batch axis that must not
+    # reach TanhNormal, which broadcasts low/high against (batch, time, act_dim) samples
+    low, high = spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
     actor_net = torch.nn.Sequential(
         MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=torch.nn.Tanh),
         NormalParamExtractor(),
@@ -153,7 +156,7 @@ def _torchrl_actor_critic(env, hidden: list[int]):
     actor = ProbabilisticActor(
         TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
-        distribution_kwargs={"low": spec.space.low, "high": spec.space.high}, return_log_prob=True,
+        distribution_kwargs={"low": low, "high": high}, return_log_prob=True,
     )
     critic = ValueOperator(
         MLP(in_features=obs_dim, out_features=1, num_cells=hidden, activation_class=torch.nn.Tanh),

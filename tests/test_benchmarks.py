@@ -203,3 +203,14 @@ def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
     with pytest.raises(SystemExit):
         qa.main(["--lam", "0.5", "1.5"])
     assert "--lam must be in [0, 1]; got [0.5, 1.5]" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algorithm, budget", [("torchrl/PG", 1600), ("torchrl/QVAC", 1000)])
+def test_torchrl_pg_qvac_runners_on_batched_pendulum(algorithm, budget):
+    """The suite runs TorchRL's PG and QVAC on 8 batched sub-envs: Pendulum's bounds (+-2, not
+    the +-1 TanhNormal treats as trivial) must reach the actor as one sub-env's, or the loss
+    fails to broadcast them against (batch, time, act_dim) samples."""
+    outcome = get_runner(algorithm)(algorithm, "classic/Pendulum-v1", 0, budget,
+                                    EvalSchedule(every=budget, episodes=1, final_episodes=1))
+    assert outcome.config["n_envs"] == 8 and outcome.timesteps >= budget
+    assert np.isfinite(outcome.final_return)
