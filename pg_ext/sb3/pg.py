@@ -509,15 +509,19 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
             out["next_actions"] = nxt[mask]
         return out
 
-    def _sgd_epochs(self, n_items: int, step_fn) -> dict[str, float]:
-        """``n_critic_epochs`` shuffled passes over ``n_items`` in minibatches; ``step_fn(idx)`` takes
-        one SGD step on minibatch ``idx`` and returns its losses. Returns the mean losses."""
+    def _sgd_epochs(self, n_items: int, step_fn, epochs: int | None = None,
+                    batch_size: int | None = None) -> dict[str, float]:
+        """``epochs`` (default ``n_critic_epochs``) shuffled passes over ``n_items`` in minibatches of
+        ``batch_size`` (default ``critic_batch_size``); ``step_fn(idx)`` takes one SGD step on
+        minibatch ``idx`` and returns its losses. Returns the mean losses."""
+        epochs = self.n_critic_epochs if epochs is None else epochs
+        batch_size = self.critic_batch_size if batch_size is None else batch_size
         sums: dict[str, float] = {}
         count = 0
-        for _ in range(self.n_critic_epochs):
+        for _ in range(epochs):
             perm = self.rng.permutation(n_items).to(self.device)
-            for start in range(0, n_items, self.critic_batch_size):
-                losses = step_fn(perm[start:start + self.critic_batch_size])
+            for start in range(0, n_items, batch_size):
+                losses = step_fn(perm[start:start + batch_size])
                 for k, v in losses.items():
                     sums[k] = sums.get(k, 0.0) + float(v)
                 count += 1

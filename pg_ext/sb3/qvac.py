@@ -263,30 +263,25 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         (:func:`pg_ext.core.critics.clipped_surrogate_loss`), the advantages held fixed."""
         with th.no_grad():
             old_log_probs = self.policy(obs).log_prob(actions)
-        n = len(advantages)
-        batch = self.actor_batch_size or n
         params = [p for p in self.policy.parameters() if p.requires_grad]
-        clip_fractions, norms = [], []
-        for _ in range(self.n_actor_epochs):
-            perm = self.rng.permutation(n).to(self.device)
-            for start in range(0, n, batch):
-                idx = perm[start:start + batch]
-                dist = self.policy(obs[idx])
-                loss, clip_fraction = clipped_surrogate_loss(dist.log_prob(actions[idx]), old_log_probs[idx],
-                                                             advantages[idx], self.clip_range)
-                if self.ent_coef:
-                    loss = loss - self.ent_coef * dist.entropy().mean()
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                norm = th.nn.utils.clip_grad_norm_(params, self.max_grad_norm or float("inf"))
-                self.policy.optimizer.step()
-                clip_fractions.append(float(clip_fraction))
-                norms.append(float(norm))
+
+        def step(idx: th.Tensor) -> dict[str, th.Tensor]:
+            dist = self.policy(obs[idx])
+            loss, clip_fraction = clipped_surrogate_loss(dist.log_prob(actions[idx]), old_log_probs[idx],
+                                                         advantages[idx], self.clip_range)
+            if self.ent_coef:
+                loss = loss - self.ent_coef * dist.entropy().mean()
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            norm = th.nn.utils.clip_grad_norm_(params, self.max_grad_norm or float("inf"))
+            self.policy.optimizer.step()
+            return {"clip_fraction": clip_fraction, "policy_grad_norm": norm}
+
+        info = self._sgd_epochs(len(advantages), step, self.n_actor_epochs, self.actor_batch_size or len(advantages))
         with th.no_grad():
             dist = self.policy(obs)
-            approx_kl = float((old_log_probs - dist.log_prob(actions)).mean())
-            info = {"entropy": float(dist.entropy().mean()), "policy_grad_norm": sum(norms) / len(norms),
-                    "clip_fraction": sum(clip_fractions) / len(clip_fractions), "approx_kl": approx_kl}
+            info.update(entropy=float(dist.entropy().mean()),
+                        approx_kl=float((old_log_probs - dist.log_prob(actions)).mean()))
         if not self.policy.discrete:
             info["std"] = float(self.policy.log_std.exp().mean().detach())
         return info
