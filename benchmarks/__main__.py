@@ -42,13 +42,18 @@ def parse_args(argv=None):
 def estimated_seconds(spec, records: list[dict]) -> float | None:
     """A guess at a run's wall time from finished records: the mean of the same (algorithm,
     task, budget), else the algorithm's mean seconds per budgeted env step times the budget,
-    else None. Records made under load make it an over-estimate for an idle machine."""
+    else None. A record's time is its training plus its evaluations (``wall_seconds`` counts
+    training only). Records made under load make it an over-estimate for an idle machine."""
     ok = [r for r in records if r.get("status") == "ok" and r.get("wall_seconds") and r.get("budget")]
-    same = [r["wall_seconds"] for r in ok
+
+    def seconds(r: dict) -> float:
+        return r["wall_seconds"] + r.get("eval_seconds", 0.0)
+
+    same = [seconds(r) for r in ok
             if (r["algorithm"], r["task"], r["budget"]) == (spec.algorithm, spec.task, spec.budget)]
     if same:
         return sum(same) / len(same)
-    per_step = [r["wall_seconds"] / r["budget"] for r in ok if r["algorithm"] == spec.algorithm]
+    per_step = [seconds(r) / r["budget"] for r in ok if r["algorithm"] == spec.algorithm]
     if per_step:
         return sum(per_step) / len(per_step) * spec.budget
     return None

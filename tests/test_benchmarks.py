@@ -145,6 +145,7 @@ def test_dry_run_estimates_hours_from_finished_records():
     same = dict(rec, task="mujoco/Hopper-v5", budget=200_000, wall_seconds=30.0)
     assert estimated_seconds(spec, [rec, same, dict(same, wall_seconds=50.0)]) == pytest.approx(40.0)
     assert estimated_seconds(spec, [dict(rec, algorithm="sb3/PPO")]) is None
+    assert estimated_seconds(spec, [dict(same, eval_seconds=10.0)]) == pytest.approx(40.0)  # training + evaluations
 
 
 def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q(monkeypatch):
@@ -207,10 +208,10 @@ def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
 
 @pytest.mark.parametrize("algorithm, budget", [("torchrl/PG", 1600), ("torchrl/QVAC", 1000)])
 def test_torchrl_pg_qvac_runners_on_batched_pendulum(algorithm, budget):
-    """The suite runs TorchRL's PG and QVAC on 8 batched sub-envs: Pendulum's bounds (+-2, not
+    """The suite runs TorchRL's PG and QVAC on batched sub-envs (8 and 4): Pendulum's bounds (+-2, not
     the +-1 TanhNormal treats as trivial) must reach the actor as one sub-env's, or the loss
     fails to broadcast them against (batch, time, act_dim) samples."""
     outcome = get_runner(algorithm)(algorithm, "classic/Pendulum-v1", 0, budget,
                                     EvalSchedule(every=budget, episodes=1, final_episodes=1))
-    assert outcome.config["n_envs"] == 8 and outcome.timesteps >= budget
+    assert outcome.config["n_envs"] > 1 and outcome.timesteps >= budget  # batched sub-envs
     assert np.isfinite(outcome.final_return)

@@ -377,6 +377,85 @@ def test_qvac_takes_rows_with_several_episodes_but_not_shuffled_time():
         loss(td.reshape(-1)[torch.randperm(54, generator=torch.Generator().manual_seed(0))])
 
 
+def _near_deterministic_actor():
+    """A linear-Gaussian actor with scale e^-14: sampled next actions are its mean, so losses that sample compare exactly."""
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(D_OBS, D_ACT), AddStateIndependentNormalScale(D_ACT, scale_mapping="exp",
+                                                                                 init_value=-14.0))
+    return ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
+                              distribution_class=Normal), net
+
+
+def test_qvac_minibatch_critic_losses_are_means_over_the_transitions():
+    actor, _ = _near_deterministic_actor()
+    loss = QVACLoss(actor, _qvalue(), _value(), consistency_coeff=0.0, gamma=0.9)
+    td = _batch(lengths=[9, 5, 9, 9, 2, 9])
+    td["next", "terminated"][:] = False  # truncations: the boundary steps bootstrap through a sampled u_{k+1}
+    flat = loss.transitions(td)
+    assert flat.batch_size == (43,) and ("qvac", "next_action") in flat.keys(True)
+    whole = loss.critic_loss(td)
+    on_all = loss.minibatch_critic_loss(flat)
+    idx = torch.randperm(43, generator=torch.Generator().manual_seed(0))
+    parts = [loss.minibatch_critic_loss(flat[idx[:10]]), loss.minibatch_critic_loss(flat[idx[10:]])]
+    for key in ("loss_qvalue", "loss_value"):
+        torch.testing.assert_close(on_all[key], whole[key], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close((10 * parts[0][key] + 33 * parts[1][key]) / 43, whole[key], rtol=1e-5, atol=1e-6)
+    with pytest.raises(KeyError, match="QVACLoss.transitions"):
+        loss.minibatch_critic_loss(td.reshape(-1))
+    with pytest.raises(KeyError, match="add_advantage"):
+        loss.surrogate_loss(flat)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_qvac_surrogate_first_step_is_the_gradient_of_8_17(normalize):
+    """At the sampling parameters the clipped surrogate's gradient is actor_loss's, (8.17)'s estimate."""
+    actor, _ = _actor()
+    loss = QVACLoss(actor, _qvalue(), _value(), normalize_advantage=normalize, clip_epsilon=0.2)
+    td = _batch(lengths=[9, 5, 9, 9, 2, 9])
+    _zero(actor)
+    loss.actor_loss(td)["loss_objective"].backward()
+    reference = _grads(actor)
+    flat = loss.add_advantage(loss.transitions(td))
+    _zero(actor)
+    out = loss.surrogate_loss(flat)
+    out["loss_objective"].backward()
+    torch.testing.assert_close(_grads(actor), reference, rtol=1e-5, atol=1e-7)
+    assert float(out["clip_fraction"]) == 0.0 and abs(float(out["approx_kl"])) < 1e-6
+    with torch.no_grad():  # move the actor: ratios leave [0.8, 1.2] and get clipped
+        for p in actor.parameters():
+            p.add_(0.5)
+    assert float(loss.surrogate_loss(flat)["clip_fraction"]) > 0.0
+    with pytest.raises(ValueError, match="clip_epsilon must be > 0 or None; got 0"):
+        QVACLoss(actor, _qvalue(), _value(), clip_epsilon=0)
+
+
+def test_qvac_trainer_minibatch_passes_take_one_step_per_minibatch():
+    env = make_batched_env("classic/Pendulum-v1", 2, seed=0)
+    actor = _pendulum_actor()
+    torch.manual_seed(0)
+    q = ValueOperator(MLP(in_features=4, out_features=1, num_cells=[16]), in_keys=["observation", "action"])
+    v = ValueOperator(MLP(in_features=3, out_features=1, num_cells=[16]), in_keys=["observation"])
+    trainer = QVACTrainer.from_env(env, actor=actor, qvalue=q, value=v, total_frames=256, frames_per_batch=128,
+                                   critic_steps=2, actor_steps=3, minibatch_size=48,
+                                   loss_kwargs={"clip_epsilon": 0.2}, progress_bar=False, seed=0)
+    counts = {"actor": 0, "critic": 0}
+    stepper = trainer.optimization_stepper
+    for name, opt in (("actor", stepper.actor_optimizer), ("critic", stepper.critic_optimizer)):
+        step = opt.step
+
+        def counted(*a, _step=step, _name=name, **kw):
+            counts[_name] += 1
+            return _step(*a, **kw)
+
+        opt.step = counted
+    trainer.train()
+    # 2 batches of 128 transitions, minibatches of 48: 3 steps per pass
+    assert counts == {"critic": 2 * 2 * 3, "actor": 2 * 3 * 3}
+    with pytest.raises(ValueError, match="minibatch_size must be >= 1 or None; got 0"):
+        QVACTrainer.from_env(make_batched_env("classic/Pendulum-v1", 2), actor=actor, qvalue=q, value=v,
+                             total_frames=256, frames_per_batch=128, minibatch_size=0, progress_bar=False)
+
+
 # ------------------------------------------------------------------------------------
 # CEM and LSRS on a TorchRL env
 # ------------------------------------------------------------------------------------
@@ -602,6 +681,35 @@ def test_qvac_trainer_improves_on_cartpole_swingup():
           f"{time.perf_counter() - t:.1f} s")
     assert after > max(before + 40, 120)
     assert last > first
+
+
+@pytest.mark.slow
+def test_qvac_trainer_with_clipped_minibatch_passes_learns_pendulum():
+    """classic/Pendulum-v1, QVACTrainer.from_env with the settings of the SB3 QVAC that learns it
+    (test_qvac_learns_pendulum): the chapter's one-step critics (8.14), (8.16) and 10 passes of
+    64-transition steps on the clipped surrogate of (8.17) (clip 0.2) for both the critics and
+    the actor per 4096-frame batch (4 envs), Adam 1e-3, gamma 0.9, normalised advantage,
+    gradient norm clipped at 0.5; the benchmarks' TanhNormal actor and 64x64 tanh critics.
+    Budget 32,768 frames. Measured (deterministic, 10 episodes, eval seed 1000): seed 0
+    -1212 -> -186, seed 1 -1351 -> -170, ~130 s on a loaded 2-core machine."""
+    from benchmarks.algorithms import _torchrl_actor_critic, torchrl_evaluate
+
+    torch.manual_seed(0)
+    env = make_batched_env("classic/Pendulum-v1", 4, seed=0)
+    actor, v = _torchrl_actor_critic(env, [64, 64])
+    q = ValueOperator(MLP(in_features=4, out_features=1, num_cells=[64, 64], activation_class=nn.Tanh),
+                      in_keys=["observation", "action"])
+    trainer = QVACTrainer.from_env(env, actor=actor, qvalue=q, value=v, total_frames=32_768, frames_per_batch=4096,
+                                   actor_learning_rate=1e-3, critic_learning_rate=1e-3, critic_steps=10,
+                                   actor_steps=10, minibatch_size=64, clip_norm=0.5,
+                                   loss_kwargs={"gamma": 0.9, "normalize_advantage": True, "clip_epsilon": 0.2,
+                                                "consistency_coeff": 0.0},
+                                   progress_bar=False, seed=0, enable_logging=False)
+    t = time.perf_counter()
+    trainer.train()
+    score, _ = torchrl_evaluate(make_torchrl_env("classic/Pendulum-v1"), actor, 10, 1000)
+    print(f"TorchRL QVAC pendulum: {score:.1f} after 32,768 frames, {time.perf_counter() - t:.1f} s")
+    assert score >= -400
 
 
 def test_example_runs_with_its_tiny_default_budget(monkeypatch, capsys):

@@ -33,7 +33,9 @@ from pg_ext.core.critics import (
     TD_TARGETS,
     advantage,
     advantage_actor_loss,
+    advantage_moments,
     batch_next_actions,
+    clipped_surrogate_loss,
     consistency_penalty,
     q_td_loss,
     v_td_loss,
@@ -606,6 +608,17 @@ class QVACLoss(LossModule):
         qvalue_coeff, value_coeff (float): weights of the TD losses.
         td_target (str): ``"semi_gradient"`` (default) or ``"residual"``.
         normalize_advantage (bool): divide the advantage by its std over the batch (not centred).
+        clip_epsilon (float, optional): the actor's loss on :meth:`transitions` minibatches
+            (:meth:`surrogate_loss`) is PPO's clipped surrogate of (8.17) with this clip
+            range; ``None`` leaves the ratio unclipped. Defaults to ``None``.
+
+    Minibatches. ``loss_qvalue``/``loss_value`` are means over the valid steps, so they can be
+    taken on any subset of them once u_{k+1} is fixed: :meth:`transitions` flattens a batch
+    to its valid steps ``(N,)`` with u_{k+1} (and, after :meth:`add_advantage`, the
+    advantage and the sampling log-probability) stored under ``"qvac"``;
+    :meth:`minibatch_critic_loss` and :meth:`surrogate_loss` take any index subset of it.
+    :class:`pg_ext.torchrl.QVACOptimizationStepper` with ``minibatch_size`` uses them for
+    shuffled minibatch epochs, as PPO does.
     """
 
     @dataclass
@@ -639,8 +652,11 @@ class QVACLoss(LossModule):
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, qvalue_network: TensorDictModuleBase,
                  value_network: TensorDictModuleBase, *, consistency_coeff: float = 0.1, consistency_samples: int = 4,
                  consistency_detach: str | None = None, gamma: float = 0.99, qvalue_coeff: float = 1.0,
-                 value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False):
+                 value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False,
+                 clip_epsilon: float | None = None):
         _check_probabilistic_actor(actor_network, "QVACLoss")
+        if clip_epsilon is not None and not clip_epsilon > 0:
+            raise ValueError(f"QVACLoss: clip_epsilon must be > 0 or None; got {clip_epsilon}")
         if td_target not in TD_TARGETS:
             raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
         if consistency_detach not in (None, "q", "v"):
@@ -661,6 +677,7 @@ class QVACLoss(LossModule):
         self.value_coeff = float(value_coeff)
         self.td_target = td_target
         self.normalize_advantage = normalize_advantage
+        self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
         keys = getattr(actor_network, "dist_sample_keys", None)
         if keys:
             self.set_keys(action=keys[0])
@@ -711,8 +728,12 @@ class QVACLoss(LossModule):
     # -- pieces
 
     def _prepare(self, tensordict: TensorDictBase) -> dict:
-        """Everything the four losses share, computed once per batch."""
+        """Everything the four losses share, computed once per batch (rows of consecutive steps)."""
         td, mask = _as_trajectories(tensordict, self.tensor_keys, loss_name="QVACLoss", whole_episodes=False)
+        return self._parts(td, mask)
+
+    def _parts(self, td: TensorDictBase, mask: torch.Tensor) -> dict:
+        """The batch's tensors as core's functions take them, for ``(n, T)`` rows or ``(N,)`` transitions."""
         k = self.tensor_keys
         action = td.get(k.action)
         if not action.dtype.is_floating_point:
@@ -728,8 +749,7 @@ class QVACLoss(LossModule):
         nxt = td.get("next")
         q = _QFunction(self.qvalue_network, features, k.action, action_shape, k.state_action_value)
         v = _ValueFunction(self.value_network, features, k.value)
-        n, T = td.batch_size
-        actions = action.reshape(n, T, -1).to(dtype)
+        actions = action.reshape(*td.batch_size, -1).to(dtype)
         done = _flag(nxt, k.done)
         terminated = _flag(nxt, k.terminated)
         return {
@@ -756,12 +776,14 @@ class QVACLoss(LossModule):
         boundary = done | last_valid
         return torch.where(boundary[..., None], sampled, shifted)
 
-    def _critic_losses(self, p: dict) -> dict:
+    def _critic_losses(self, p: dict, next_actions: torch.Tensor | None = None) -> dict:
         m = p["mask"].to(p["obs"].dtype)
         term = p["terminated"] & p["mask"]
+        if next_actions is None:
+            next_actions = self._next_actions(p)
         out = {
             "loss_qvalue": self.qvalue_coeff * q_td_loss(p["q"], p["obs"], p["actions"], p["rewards"], p["next_obs"],
-                                                         self._next_actions(p), term, self.gamma,
+                                                         next_actions, term, self.gamma,
                                                          target=self.td_target, mask=m),
             "loss_value": self.value_coeff * v_td_loss(p["v"], p["obs"], p["rewards"], p["next_obs"], term,
                                                        self.gamma, target=self.td_target, mask=m),
@@ -777,10 +799,8 @@ class QVACLoss(LossModule):
     def _actor_losses(self, p: dict) -> dict:
         with torch.no_grad():
             adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
-        td = p["td"]
-        dist = self.actor_network.get_dist(self._actor_td(td))
-        logp = _sum_to(dist.log_prob(td.get(self.tensor_keys.action)), td.batch_dims)
-        loss, mean, std = advantage_actor_loss(logp, adv, p["mask"], normalize=self.normalize_advantage)
+        loss, mean, std = advantage_actor_loss(self._log_prob(p["td"]), adv, p["mask"],
+                                               normalize=self.normalize_advantage)
         return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -794,3 +814,59 @@ class QVACLoss(LossModule):
     def actor_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``loss_objective`` (and advantage statistics) with the current critics: gradients reach the actor only."""
         return TensorDict(self._actor_losses(self._prepare(tensordict)), batch_size=[])
+
+    # -- minibatches of transitions
+
+    @torch.no_grad()
+    def transitions(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The batch's valid steps as one flat TensorDict ``(N,)``, each with its u_{k+1} for (8.14).
+
+        u_{k+1} is chosen on the time-ordered batch as :meth:`critic_loss` chooses it (the
+        batch's next action, or one sampled at x_{k+1} at a boundary) and stored under
+        ``("qvac", "next_action")``, so the transitions can then be shuffled.
+        """
+        p = self._prepare(tensordict)
+        flat = p["td"][p["mask"]]
+        flat.set(("qvac", "next_action"), self._next_actions(p)[p["mask"]])
+        return flat
+
+    def _flat_parts(self, flat: TensorDictBase) -> dict:
+        if ("qvac", "next_action") not in flat.keys(True):
+            raise KeyError("QVACLoss's minibatch losses take the output of QVACLoss.transitions(batch)")
+        return self._parts(flat, torch.ones(flat.batch_size, dtype=torch.bool, device=flat.device))
+
+    def minibatch_critic_loss(self, flat: TensorDictBase) -> TensorDictBase:
+        """:meth:`critic_loss` on transitions (a subset of :meth:`transitions`' output): the means
+        of (8.14), (8.16) and the consistency penalty over those steps."""
+        p = self._flat_parts(flat)
+        return TensorDict(self._critic_losses(p, flat.get(("qvac", "next_action")).to(p["actions"].dtype)),
+                          batch_size=[])
+
+    @torch.no_grad()
+    def add_advantage(self, flat: TensorDictBase) -> TensorDictBase:
+        """Store a = q - v (8.18) with the critics as they stand (divided by its std over all of
+        ``flat`` with ``normalize_advantage``) and the actor's log-probability of each action, the
+        fixed data of :meth:`surrogate_loss`'s steps, under ``("qvac", "advantage" | "log_prob")``."""
+        p = self._flat_parts(flat)
+        adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
+        if self.normalize_advantage:
+            adv = adv / advantage_moments(adv, p["mask"])[1].clamp(min=1e-8)
+        flat.set(("qvac", "advantage"), adv)
+        flat.set(("qvac", "log_prob"), self._log_prob(flat))
+        return flat
+
+    def _log_prob(self, td: TensorDictBase) -> torch.Tensor:
+        dist = self.actor_network.get_dist(self._actor_td(td))
+        return _sum_to(dist.log_prob(td.get(self.tensor_keys.action)), td.batch_dims)
+
+    def surrogate_loss(self, flat: TensorDictBase) -> TensorDictBase:
+        """``loss_objective``: the clipped surrogate of (8.17) (:func:`pg_ext.core.critics.clipped_surrogate_loss`,
+        ``clip_epsilon``) on transitions with :meth:`add_advantage`'s data; at the sampling
+        parameters its gradient is (8.17)'s estimate. Also ``clip_fraction`` and ``approx_kl``."""
+        if ("qvac", "advantage") not in flat.keys(True):
+            raise KeyError("QVACLoss.surrogate_loss takes transitions after QVACLoss.add_advantage(transitions)")
+        log_prob, old = self._log_prob(flat), flat.get(("qvac", "log_prob"))
+        loss, clip_fraction = clipped_surrogate_loss(log_prob, old, flat.get(("qvac", "advantage")),
+                                                     self.clip_epsilon)
+        return TensorDict({"loss_objective": loss, "clip_fraction": clip_fraction,
+                           "approx_kl": (old - log_prob).mean().detach()}, batch_size=[])

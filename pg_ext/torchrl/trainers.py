@@ -158,45 +158,79 @@ class PGTrainer(OnPolicyTrainer):
 class QVACOptimizationStepper(OptimizationStepper):
     """The chapter's actor-critic iteration (8.5) on one batch: fit the critics, then step the actor.
 
-    ``critic_steps`` warm-started SGD steps on ``loss_qvalue + loss_value (+ loss_consistency)``
+    ``critic_steps`` warm-started passes on ``loss_qvalue + loss_value (+ loss_consistency)``
     with ``critic_optimizer`` (the critics keep their weights from the previous batch),
-    then ``actor_steps`` steps on ``loss_objective`` with ``actor_optimizer``, whose
-    advantage q - v uses the critics just fitted. Gradients are clipped with the
-    trainer's ``clip_grad_norm``/``clip_norm``. Returns the last critic losses, the last
-    actor loss and both gradient norms.
+    then ``actor_steps`` passes on the actor's loss with ``actor_optimizer``, whose
+    advantage q - v uses the critics just fitted.
+
+    A pass is one step on the whole batch (the chapter's form), or, with ``minibatch_size``,
+    one shuffled pass of steps on minibatches of the batch's transitions
+    (:meth:`~pg_ext.torchrl.QVACLoss.transitions`), as PPO takes its epochs. The actor's loss
+    is (8.17)'s, ``QVACLoss.actor_loss``, on whole batches without a clip range; with
+    ``minibatch_size`` or the loss's ``clip_epsilon`` it is the clipped surrogate
+    ``QVACLoss.surrogate_loss`` of the advantages and log-probabilities fixed after the
+    critic passes, whose first step is (8.17)'s. Gradients are clipped with the trainer's
+    ``clip_grad_norm``/``clip_norm``. Returns the last critic losses, the last actor loss,
+    both gradient norms and, for the surrogate, ``clip_fraction`` and ``approx_kl``.
     """
 
     def __init__(self, actor_optimizer: torch.optim.Optimizer, critic_optimizer: torch.optim.Optimizer, *,
-                 critic_steps: int = 5, actor_steps: int = 1):
+                 critic_steps: int = 5, actor_steps: int = 1, minibatch_size: int | None = None):
         if critic_steps < 0 or actor_steps < 0 or critic_steps + actor_steps == 0:
             raise ValueError(f"critic_steps and actor_steps must be >= 0, not both 0; got {critic_steps}, {actor_steps}")
+        if minibatch_size is not None and minibatch_size < 1:
+            raise ValueError(f"minibatch_size must be >= 1 or None; got {minibatch_size}")
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
         self.critic_steps = int(critic_steps)
         self.actor_steps = int(actor_steps)
+        self.minibatch_size = None if minibatch_size is None else int(minibatch_size)
 
     @staticmethod
     def _params(optimizer):
         return [p for group in optimizer.param_groups for p in group["params"]]
 
+    def _descend(self, trainer, optimizer, losses: TensorDictBase, keys, out: TensorDictBase, norm_name: str) -> None:
+        """One optimizer step on the sum of ``losses[keys]``, recorded in ``out``."""
+        optimizer.zero_grad()
+        sum(losses[k] for k in keys).backward()
+        gn = _clip(self._params(optimizer), trainer.clip_grad_norm, trainer.clip_norm)
+        optimizer.step()
+        out.update(losses.detach())
+        out.set(norm_name, torch.tensor(gn))
+
+    def _minibatches(self, n: int) -> list[torch.Tensor]:
+        order = torch.randperm(n)
+        size = self.minibatch_size or n
+        return [order[i:i + size] for i in range(0, n, size)]
+
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         out = TensorDict({}, batch_size=[])
+        minibatched = self.minibatch_size is not None
+        surrogate = minibatched or getattr(trainer.loss_module, "clip_epsilon", None) is not None
+        flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
+
+        def critic_keys(losses):
+            return [k for k in losses.keys() if k.startswith("loss_")]
+
         for _ in range(self.critic_steps):
-            losses = trainer.compute_loss(sub_batch, method="critic_loss")
-            self.critic_optimizer.zero_grad()
-            sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
-            gn = _clip(self._params(self.critic_optimizer), trainer.clip_grad_norm, trainer.clip_norm)
-            self.critic_optimizer.step()
-            out.update(losses.detach())
-            out.set("grad_norm_critic", torch.tensor(gn))
+            if minibatched:
+                for idx in self._minibatches(flat.batch_size[0]):
+                    losses = trainer.compute_loss(flat[idx], method="minibatch_critic_loss")
+                    self._descend(trainer, self.critic_optimizer, losses, critic_keys(losses), out, "grad_norm_critic")
+            else:
+                losses = trainer.compute_loss(sub_batch, method="critic_loss")
+                self._descend(trainer, self.critic_optimizer, losses, critic_keys(losses), out, "grad_norm_critic")
+        if surrogate and self.actor_steps:
+            flat = trainer.compute_loss(flat, method="add_advantage")
         for _ in range(self.actor_steps):
-            losses = trainer.compute_loss(sub_batch, method="actor_loss")
-            self.actor_optimizer.zero_grad()
-            losses["loss_objective"].backward()
-            gn = _clip(self._params(self.actor_optimizer), trainer.clip_grad_norm, trainer.clip_norm)
-            self.actor_optimizer.step()
-            out.update(losses.detach())
-            out.set("grad_norm_actor", torch.tensor(gn))
+            if surrogate:
+                for idx in self._minibatches(flat.batch_size[0]):
+                    losses = trainer.compute_loss(flat[idx], method="surrogate_loss")
+                    self._descend(trainer, self.actor_optimizer, losses, ["loss_objective"], out, "grad_norm_actor")
+            else:
+                losses = trainer.compute_loss(sub_batch, method="actor_loss")
+                self._descend(trainer, self.actor_optimizer, losses, ["loss_objective"], out, "grad_norm_actor")
         self.actor_optimizer.zero_grad()
         self.critic_optimizer.zero_grad()
         return out
@@ -229,8 +263,10 @@ class QVACTrainer(OnPolicyTrainer):
         loss_module (QVACLoss): the loss.
         actor_optimizer, critic_optimizer (torch.optim.Optimizer): one for the actor's
             parameters, one for the critics'.
-        critic_steps (int): critic steps per batch. Defaults to 5.
-        actor_steps (int): actor steps per batch. Defaults to 1.
+        critic_steps (int): critic passes per batch. Defaults to 5.
+        actor_steps (int): actor passes per batch. Defaults to 1.
+        minibatch_size (int, optional): transitions per step within a pass (``None``: one
+            whole-batch step per pass); see :class:`QVACOptimizationStepper`.
     """
 
     _algo_name = "QVAC"
@@ -238,7 +274,7 @@ class QVACTrainer(OnPolicyTrainer):
 
     def __init__(self, *, collector, total_frames: int, loss_module: QVACLoss, actor_optimizer: torch.optim.Optimizer,
                  critic_optimizer: torch.optim.Optimizer, critic_steps: int = 5, actor_steps: int = 1,
-                 **kwargs: Any):
+                 minibatch_size: int | None = None, **kwargs: Any):
         if kwargs.get("optimizer") is not None:
             raise ValueError("QVACTrainer takes actor_optimizer and critic_optimizer, not optimizer=")
         kwargs.pop("optimizer", None)
@@ -247,14 +283,16 @@ class QVACTrainer(OnPolicyTrainer):
                          optim_steps_per_batch=kwargs.pop("optim_steps_per_batch", 1),
                          frame_skip=kwargs.pop("frame_skip", 1), **kwargs)
         self.optimization_stepper = QVACOptimizationStepper(actor_optimizer, critic_optimizer,
-                                                            critic_steps=critic_steps, actor_steps=actor_steps)
+                                                            critic_steps=critic_steps, actor_steps=actor_steps,
+                                                            minibatch_size=minibatch_size)
         self.optimization_stepper.register(self)
 
     @classmethod
     def from_env(cls, env: EnvBase, *, actor: TensorDictModuleBase, qvalue: TensorDictModuleBase,
                  value: TensorDictModuleBase, total_frames: int, frames_per_batch: int = 1024,
                  actor_learning_rate: float = 3e-4, critic_learning_rate: float = 1e-3, critic_steps: int = 5,
-                 actor_steps: int = 1, loss_kwargs: Mapping[str, Any] | None = None,
+                 actor_steps: int = 1, minibatch_size: int | None = None,
+                 loss_kwargs: Mapping[str, Any] | None = None,
                  collector_kwargs: Mapping[str, Any] | None = None, **trainer_kwargs: Any) -> "QVACTrainer":
         """Build a QVAC trainer from an env, an actor, a q critic and a v critic.
 
@@ -270,9 +308,12 @@ class QVACTrainer(OnPolicyTrainer):
             frames_per_batch (int): transitions per iteration. Defaults to 1024.
             actor_learning_rate (float): Adam's step for the actor. Defaults to 3e-4.
             critic_learning_rate (float): Adam's step for q and v. Defaults to 1e-3.
-            critic_steps (int): critic steps per batch. Defaults to 5.
-            actor_steps (int): actor steps per batch. Defaults to 1.
-            loss_kwargs (Mapping, optional): more :class:`~pg_ext.torchrl.QVACLoss` arguments.
+            critic_steps (int): critic passes per batch. Defaults to 5.
+            actor_steps (int): actor passes per batch. Defaults to 1.
+            minibatch_size (int, optional): transitions per step within a pass; ``None``
+                (default) takes one whole-batch step per pass, the chapter's form.
+            loss_kwargs (Mapping, optional): more :class:`~pg_ext.torchrl.QVACLoss` arguments
+                (``clip_epsilon`` for PPO's clipped surrogate, ``normalize_advantage``, ...).
             collector_kwargs (Mapping, optional): more ``Collector`` arguments.
             **trainer_kwargs: ``OnPolicyTrainer`` options (``logger``, ``progress_bar``,
                 ``clip_norm``, ``seed``, ...). Keys default to the env's.
@@ -301,7 +342,7 @@ class QVACTrainer(OnPolicyTrainer):
         try:
             return cls(collector=collector, total_frames=total_frames, loss_module=loss,
                        actor_optimizer=actor_optimizer, critic_optimizer=critic_optimizer, critic_steps=critic_steps,
-                       actor_steps=actor_steps, **trainer_kwargs)
+                       actor_steps=actor_steps, minibatch_size=minibatch_size, **trainer_kwargs)
         except Exception:
             collector.shutdown()
             raise
