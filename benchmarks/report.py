@@ -7,8 +7,11 @@ Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from 
 the return at equal env steps (the last evaluation at or before the smallest budget on the
 task), env steps to the task's reward threshold, wall time and env steps per second. Across
 tasks: the IQM of normalised scores, (score - random) / (best - random), where random is
-the random-action floor and best the best IQM on that task. One PNG per task with every
-algorithm's mean curve and a shaded 95% bootstrap CI of the mean across seeds.
+the random-action floor and best the best IQM on that task. Ours against the built-ins:
+per task, the best of pg_ext's algorithms and the best of the frameworks' PPO/A2C at equal
+env steps, and ours at their own budgets, with a verdict only where the 95% CIs do not
+overlap. One PNG per task with every algorithm's mean curve and a shaded 95% bootstrap CI
+of the mean across seeds.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 from pg_ext.envs import get_task
 
 from .runner import load_records
+from .suites import BUILTINS, OURS_SB3, OURS_TORCHRL
 
 BOOTSTRAP_REPS = 2000
 
@@ -32,9 +36,17 @@ def _iqm_with_ci(scores: np.ndarray) -> tuple[float, float, float]:
     from rliable import library as rly
     from rliable import metrics
 
-    point, interval = rly.get_interval_estimates(
-        {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=BOOTSTRAP_REPS
-    )
+    # A fixed bootstrap seed, so the same records give the same table and the README does
+    # not churn. rliable's random_state does not reach arch 7's resampling, which draws from
+    # numpy's global generator: seed that, and restore it after.
+    saved = np.random.get_state()
+    np.random.seed(0)
+    try:
+        point, interval = rly.get_interval_estimates(
+            {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=BOOTSTRAP_REPS
+        )
+    finally:
+        np.random.set_state(saved)
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
 
@@ -71,12 +83,22 @@ def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [r for r in records if r.get("status") != "ok" and r["key"] not in ok]
 
 
+def equal_steps(by_algo: dict[str, list[dict[str, Any]]]) -> int:
+    """The env steps at which a task's algorithms are compared: the smallest budget any learning run had."""
+    budgets = [r["budget"] for recs in by_algo.values() for r in recs if r["algorithm"] != "random"]
+    return min(budgets) if budgets else 0
+
+
+def _iqm_or_single(values: list[float]) -> tuple[float, float, float]:
+    """IQM [95% CI] across seeds; one seed gives its value three times (no interval)."""
+    scores = np.array([[v] for v in values])
+    return _iqm_with_ci(scores) if len(values) > 1 else (float(scores[0, 0]),) * 3
+
+
 def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
     spec = get_task(task)
     thr = spec.reward_threshold
-    # the equal-steps column: the smallest budget any learning run on this task had
-    budgets = [r["budget"] for recs in by_algo.values() for r in recs if r["algorithm"] != "random"]
-    common = min(budgets) if budgets else 0
+    common = equal_steps(by_algo)
     lines = [
         f"### {task}" + (f" (threshold {thr:g})" if thr is not None else ""),
         "",
@@ -86,10 +108,8 @@ def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
     ]
     rows = []
     for algo, recs in by_algo.items():
-        finals = np.array([[r["final_return"]] for r in recs])
-        iqm, lo, hi = _iqm_with_ci(finals) if len(recs) > 1 else (float(finals[0, 0]),) * 3
-        at_common = np.array([[return_at(r["curve"], common)] for r in recs])
-        iqm_common = _iqm_with_ci(at_common)[0] if len(recs) > 1 else float(at_common[0, 0])
+        iqm, lo, hi = _iqm_or_single([r["final_return"] for r in recs])
+        iqm_common = _iqm_or_single([return_at(r["curve"], common) for r in recs])[0]
         reached = [steps_to_threshold(r["curve"], thr) for r in recs]
         if thr is None:
             thr_text = "n/a"
@@ -148,6 +168,53 @@ def aggregate_table(grouped) -> str:
     return "\n".join(lines)
 
 
+OURS = OURS_SB3 + OURS_TORCHRL
+
+
+def _best(by_algo, names, score) -> tuple[str, int, tuple[float, float, float]] | None:
+    """The algorithm of ``names`` with the highest IQM of ``score(record)``: (name, seeds, (IQM, lo, hi)).
+
+    Among those with 2+ seeds where any have them: a single seed has no interval to compare."""
+    present = [algo for algo in names if by_algo.get(algo)]
+    several = [algo for algo in present if len(by_algo[algo]) > 1]
+    rows = [(algo, len(by_algo[algo]), _iqm_or_single([score(r) for r in by_algo[algo]]))
+            for algo in (several or present)]
+    return max(rows, key=lambda row: row[2][0]) if rows else None
+
+
+def _verdict(ours: tuple[float, float, float], theirs: tuple[float, float, float], seeds: tuple[int, int]) -> str:
+    if min(seeds) < 2:
+        return "one seed: no interval"
+    if ours[1] > theirs[2]:
+        return "ours ahead"
+    if ours[2] < theirs[1]:
+        return "built-in ahead"
+    return "CIs overlap"
+
+
+def comparison_table(grouped) -> str:
+    """Per task: the best of ours and the best built-in at equal env steps, and ours at its own budget."""
+    lines = ["### Ours against the built-ins (best of each side per task, of those with 2+ seeds where any have "
+             "them; IQM [95% CI] (seeds))", "",
+             "| task | steps | best built-in | best of ours | verdict at equal steps | best of ours at its budget |",
+             "|---|---:|---|---|---|---|"]
+    fmt = "{} {:.1f} [{:.1f}, {:.1f}] ({})".format
+    for task in sorted(grouped):
+        by_algo = grouped[task]
+        common = equal_steps(by_algo)
+        at_common = lambda r: return_at(r["curve"], common)  # noqa: E731
+        theirs = _best(by_algo, BUILTINS, at_common)
+        ours = _best(by_algo, OURS, at_common)
+        if theirs is None or ours is None:
+            continue
+        final = _best(by_algo, OURS, lambda r: r["final_return"])
+        budget = max(r["budget"] for r in by_algo[final[0]])
+        lines.append(f"| {task} | {common:,} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
+                     f"{fmt(ours[0], *ours[2], ours[1])} | {_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | "
+                     f"{fmt(final[0], *final[2], final[1])} at {budget:,} |")
+    return "\n".join(lines) if len(lines) > 4 else ""
+
+
 def plot_task(task: str, by_algo: dict[str, list[dict[str, Any]]], path: Path) -> None:
     import matplotlib
 
@@ -196,9 +263,9 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
-    agg = aggregate_table(grouped)
-    if agg:
-        parts += [agg, ""]
+    for table in (aggregate_table(grouped), comparison_table(grouped)):
+        if table:
+            parts += [table, ""]
     failed = failures(records)
     if failed:
         parts += ["### Runs that failed", ""]

@@ -59,6 +59,49 @@ def test_steps_to_threshold_and_normalised_scores():
     np.testing.assert_allclose(scores["b"][:, 0], [5 / 15, 5 / 15])
 
 
+def _record(algo, seed, at_200k, final, budget=200_000):
+    return {"algorithm": algo, "seed": seed, "budget": budget, "final_return": final,
+            "curve": [[0, 0.0], [200_000, at_200k], [budget, final]]}
+
+
+def test_ours_against_the_built_ins_compares_at_equal_steps_and_names_the_verdict():
+    from benchmarks.report import comparison_table
+
+    grouped = {
+        "mujoco/Swimmer-v5": {  # ours ahead: CIs apart
+            "sb3/PPO": [_record("sb3/PPO", s, 100.0 + s, 100.0 + s) for s in range(3)],
+            "sb3/CEM": [_record("sb3/CEM", s, 300.0 + s, 350.0 + s, 2_000_000) for s in range(3)],
+            "sb3/PG-none": [_record("sb3/PG-none", 0, 900.0, 900.0)],  # one seed: passed over for the 3-seed rows
+        },
+        "mujoco/Hopper-v5": {  # built-in ahead at 200k, ours better at its own budget
+            "sb3/PPO": [_record("sb3/PPO", s, 1000.0 + s, 1000.0 + s) for s in range(3)],
+            "sb3/LSRS": [_record("sb3/LSRS", s, 300.0 + s, 2800.0 + s, 2_000_000) for s in range(3)],
+        },
+        "dmc/cheetah-run": {"torchrl/A2C": [_record("torchrl/A2C", 0, 50.0, 50.0)],
+                            "torchrl/PG": [_record("torchrl/PG", 0, 60.0, 60.0)]},
+        "classic/Pendulum-v1": {"sb3/PPO": [_record("sb3/PPO", 0, -200.0, -200.0)]},  # no ours: no row
+    }
+    rows = {line.split(" | ")[0][2:]: line for line in comparison_table(grouped).splitlines() if line.startswith("| ")}
+    assert "| sb3/PPO 101.0 [100.0, 102.0] (3) | sb3/CEM 301.0 [300.0, 302.0] (3) | ours ahead |" in rows[
+        "mujoco/Swimmer-v5"]
+    assert "sb3/CEM 351.0 [350.0, 352.0] (3) at 2,000,000" in rows["mujoco/Swimmer-v5"]
+    assert "| built-in ahead | sb3/LSRS 2801.0 [2800.0, 2802.0] (3) at 2,000,000 |" in rows["mujoco/Hopper-v5"]
+    assert "| one seed: no interval |" in rows["dmc/cheetah-run"]
+    assert "classic/Pendulum-v1" not in rows
+
+
+def test_bootstrap_intervals_are_reproducible_and_leave_numpys_generator_alone():
+    from benchmarks.report import _iqm_with_ci
+
+    scores = np.array([[3897.7], [4493.4], [2402.0], [4100.0], [2582.0]])
+    np.random.seed(123)
+    expected_next = np.random.random()
+    np.random.seed(123)
+    first = _iqm_with_ci(scores)
+    assert np.random.random() == expected_next  # the caller's stream goes on as if nothing was drawn
+    assert _iqm_with_ci(scores) == first
+
+
 def test_hyperparameters_merge_defaults_with_task_values():
     hp = hyperparameters("sb3/PPO", "mujoco/HalfCheetah-v5")
     assert hp["policy"] == "MlpPolicy" and hp["normalize"] is True and hp["n_steps"] == 512
