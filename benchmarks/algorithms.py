@@ -179,14 +179,63 @@ def torchrl_evaluate(env, policy, episodes: int, seed: int) -> tuple[float, floa
     return float(np.mean(returns)), float(np.std(returns))
 
 
-def _run_torchrl_trainer(trainer, actor, eval_env, seed: int, schedule: EvalSchedule, config: dict) -> RunOutcome:
+class BatchedEvaluation:
+    """Deterministic evaluation episodes of a task side by side: ``episodes`` sub-envs of
+    :func:`pg_ext.torchrl.make_batched_env`, sub-env i reset with ``seed + i``, each one's first
+    episode counted. The same returns as ``episodes`` rollouts one after the other, in one
+    TorchRL step per time step instead of one per episode step: TorchRL's per-step overhead
+    (a few ms here) dominated the TorchRL runs' evaluations (200-430 s of a 200k-step run)."""
+
+    NAME = "batched"  # written into the run records' config (earlier TorchRL records: sequential rollouts)
+
+    def __init__(self, task_id: str, seed: int):
+        self.task_id = task_id
+        self.seed = int(seed)
+        self._envs: dict[int, Any] = {}
+
+    def env(self, episodes: int):
+        from pg_ext.torchrl import make_batched_env
+
+        if episodes not in self._envs:
+            self._envs[episodes] = make_batched_env(self.task_id, episodes)
+        return self._envs[episodes]
+
+    def __call__(self, policy, episodes: int, transform=None) -> tuple[float, float]:
+        """Mean and std of the returns (``transform``: e.g. the search's ObservationNorm, put in front of the policy)."""
+        import torch
+        from torchrl.envs import TransformedEnv
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        env = self.env(episodes)
+        if transform is not None:
+            env = TransformedEnv(env, transform)
+        td = env.reset(seed=[self.seed + i for i in range(episodes)])
+        returns = torch.zeros(episodes, dtype=torch.float64)
+        running = torch.ones(episodes, dtype=torch.bool)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            while bool(running.any()):  # the task's StepCounter ends every episode at its horizon
+                td, next_td = env.step_and_maybe_reset(policy(td))
+                reward = td.get(("next", env.reward_key)).reshape(episodes).double()
+                returns += torch.where(running, reward, torch.zeros_like(reward))
+                running &= ~td.get(("next", "done")).reshape(episodes)
+                td = next_td
+        return float(returns.mean()), float(returns.std(unbiased=False))
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+
+
+def _run_torchrl_trainer(trainer, actor, seed: int, task_id: str, schedule: EvalSchedule,
+                         config: dict) -> RunOutcome:
     curve: list[tuple[int, float]] = []
     timers = {"eval": 0.0}
     state = {"next": schedule.every}
+    evaluation = BatchedEvaluation(task_id, seed + 10_000)
 
     def evaluate(episodes: int) -> tuple[float, float]:
         start = time.perf_counter()
-        out = torchrl_evaluate(eval_env, actor, episodes, seed + 10_000)
+        out = evaluation(actor, episodes)
         timers["eval"] += time.perf_counter() - start
         return out
 
@@ -204,9 +253,11 @@ def _run_torchrl_trainer(trainer, actor, eval_env, seed: int, schedule: EvalSche
     trainer.train()
     elapsed = time.perf_counter() - start - (timers["eval"] - eval_before)
     final_mean, final_std = evaluate(schedule.final_episodes)
+    evaluation.close()
     frames = int(trainer.collected_frames)
     curve.append((frames, final_mean))
-    return RunOutcome(curve, final_mean, final_std, frames, elapsed, timers["eval"], config)
+    return RunOutcome(curve, final_mean, final_std, frames, elapsed, timers["eval"],
+                      {**config, "evaluation": BatchedEvaluation.NAME})
 
 
 def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
@@ -219,14 +270,13 @@ def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedu
     torch.manual_seed(seed)
     hp = hyperparameters(algorithm, task_id)
     env = make_torchrl_env(task_id, seed=seed)
-    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
     actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
     trainer = PPOTrainer.from_env(
         env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=int(hp["frames_per_batch"]),
         minibatch_size=int(hp["minibatch_size"]), learning_rate=float(hp["learning_rate"]),
         num_epochs=int(hp["num_epochs"]), progress_bar=False, seed=seed, enable_logging=False,
     )
-    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, hp)
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp)
 
 
 def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
@@ -241,7 +291,6 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     torch.manual_seed(seed)
     hp = hyperparameters(algorithm, task_id)
     env = make_torchrl_env(task_id, seed=seed)
-    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
     actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
     frames_per_batch = int(hp["frames_per_batch"])
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=budget)
@@ -251,7 +300,7 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
         optimizer=torch.optim.Adam(loss.parameters(), lr=float(hp["learning_rate"])), batch_size=frames_per_batch,
         progress_bar=False, seed=seed, enable_logging=False,
     )
-    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, hp)
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp)
 
 
 def _linear_policy_module(env):
@@ -268,9 +317,7 @@ def _linear_policy_module(env):
 def run_torchrl_search(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
     """pg_ext.torchrl's LSRS or CEM: ``train`` up to each evaluation point, then evaluate."""
     import torch
-    from torchrl.envs import TransformedEnv
 
-    from pg_ext.envs import make_torchrl_env
     from pg_ext.torchrl import CEM, LSRS, make_batched_env
 
     torch.set_num_threads(1)
@@ -281,15 +328,13 @@ def run_torchrl_search(algorithm: str, task_id: str, seed: int, budget: int, sch
     policy = _linear_policy_module(env)
     cls = LSRS if algorithm == "torchrl/LSRS" else CEM
     search = cls(policy, env, seed=seed, zero_policy=True, progress_bar=False, task=task_id, **hp)
-    eval_base = make_torchrl_env(task_id, seed=seed + 10_000)
+    evaluation = BatchedEvaluation(task_id, seed + 10_000)
     curve: list[tuple[int, float]] = []
     timers = {"train": 0.0, "eval": 0.0}
 
     def evaluate(episodes: int) -> tuple[float, float]:
         start = time.perf_counter()
-        norm = search.observation_norm()
-        eval_env = TransformedEnv(eval_base, norm) if norm is not None else eval_base
-        out = torchrl_evaluate(eval_env, policy, episodes, seed + 10_000)
+        out = evaluation(policy, episodes, search.observation_norm())
         timers["eval"] += time.perf_counter() - start
         return out
 
@@ -302,9 +347,10 @@ def run_torchrl_search(algorithm: str, task_id: str, seed: int, budget: int, sch
         timers["train"] += time.perf_counter() - start
         curve.append((int(search.collected_frames), evaluate(schedule.episodes)[0]))
     final_mean, final_std = evaluate(schedule.final_episodes)
+    evaluation.close()
     curve.append((int(search.collected_frames), final_mean))
     return RunOutcome(curve, final_mean, final_std, int(search.collected_frames), timers["train"], timers["eval"],
-                      {**hp, "n_envs": n_envs})
+                      {**hp, "n_envs": n_envs, "evaluation": BatchedEvaluation.NAME})
 
 
 def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
@@ -321,7 +367,6 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
     hidden = list(hp.pop("hidden", [64, 64]))
     n_envs = int(hp.pop("n_envs", 1))
     env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
-    eval_env = make_torchrl_env(task_id, seed=seed + 10_000)
     actor, critic = _torchrl_actor_critic(env, hidden)
     common = dict(total_frames=budget, progress_bar=False, seed=seed, enable_logging=False)
     if algorithm == "torchrl/PG":
@@ -333,7 +378,7 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
                                    activation_class=torch.nn.Tanh), in_keys=["observation", "action"],
                                out_keys=["state_action_value"])
         trainer = QVACTrainer.from_env(env, actor=actor, qvalue=qvalue, value=critic, **common, **hp)
-    return _run_torchrl_trainer(trainer, actor, eval_env, seed, schedule, {**hp, "n_envs": n_envs, "hidden": hidden})
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, {**hp, "n_envs": n_envs, "hidden": hidden})
 
 
 # --------------------------------------------------------------------------------------

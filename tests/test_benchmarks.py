@@ -102,6 +102,33 @@ def test_bootstrap_intervals_are_reproducible_and_leave_numpys_generator_alone()
     assert _iqm_with_ci(scores) == first
 
 
+def test_batched_evaluation_returns_the_first_episode_of_each_seeded_sub_env():
+    """Hopper's episodes end early and at different steps: each sub-env's first episode, and only
+    it, is counted, as sequential rollouts reset with the same seeds count them."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from benchmarks.algorithms import BatchedEvaluation, _torchrl_actor_critic
+    from pg_ext.envs import make_torchrl_env
+
+    env = make_torchrl_env("mujoco/Hopper-v5")
+    torch.manual_seed(0)
+    actor, _ = _torchrl_actor_critic(env, [16])
+    evaluation = BatchedEvaluation("mujoco/Hopper-v5", 500)
+    mean, std = evaluation(actor, 4)
+    sequential, lengths = [], []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for i in range(4):
+            rollout = env.rollout(10_000, actor, break_when_any_done=True, auto_reset=False,
+                                  tensordict=env.reset(seed=500 + i))
+            sequential.append(float(rollout["next", "reward"].sum()))
+            lengths.append(rollout.shape[0])
+    evaluation.close()
+    assert max(lengths) < 1000 and len(set(lengths)) > 1  # early, unequal terminations: the case being tested
+    assert mean == pytest.approx(np.mean(sequential), rel=1e-5)
+    assert std == pytest.approx(np.std(sequential), rel=1e-4)
+
+
 def test_hyperparameters_merge_defaults_with_task_values():
     hp = hyperparameters("sb3/PPO", "mujoco/HalfCheetah-v5")
     assert hp["policy"] == "MlpPolicy" and hp["normalize"] is True and hp["n_steps"] == 512
