@@ -89,6 +89,13 @@ def equal_steps(by_algo: dict[str, list[dict[str, Any]]]) -> int:
     return min(budgets) if budgets else 0
 
 
+def _iqm(values: list[float]) -> float:
+    """The IQM across seeds, without an interval (rliable's point estimate; no bootstrap)."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.array([[v] for v in values])))
+
+
 def _iqm_or_single(values: list[float]) -> tuple[float, float, float]:
     """IQM [95% CI] across seeds; one seed gives its value three times (no interval)."""
     scores = np.array([[v] for v in values])
@@ -109,7 +116,7 @@ def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
     rows = []
     for algo, recs in by_algo.items():
         iqm, lo, hi = _iqm_or_single([r["final_return"] for r in recs])
-        iqm_common = _iqm_or_single([return_at(r["curve"], common) for r in recs])[0]
+        iqm_common = _iqm([return_at(r["curve"], common) for r in recs])
         reached = [steps_to_threshold(r["curve"], thr) for r in recs]
         if thr is None:
             thr_text = "n/a"
@@ -177,9 +184,11 @@ def _best(by_algo, names, score) -> tuple[str, int, tuple[float, float, float]] 
     Among those with 2+ seeds where any have them: a single seed has no interval to compare."""
     present = [algo for algo in names if by_algo.get(algo)]
     several = [algo for algo in present if len(by_algo[algo]) > 1]
-    rows = [(algo, len(by_algo[algo]), _iqm_or_single([score(r) for r in by_algo[algo]]))
-            for algo in (several or present)]
-    return max(rows, key=lambda row: row[2][0]) if rows else None
+    if not present:
+        return None
+    # rank by the point estimate; bootstrap the interval of the winner only (each costs ~1 s)
+    best = max(several or present, key=lambda algo: _iqm([score(r) for r in by_algo[algo]]))
+    return best, len(by_algo[best]), _iqm_or_single([score(r) for r in by_algo[best]])
 
 
 def _verdict(ours: tuple[float, float, float], theirs: tuple[float, float, float], seeds: tuple[int, int]) -> str:
