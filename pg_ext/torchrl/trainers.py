@@ -190,47 +190,40 @@ class QVACOptimizationStepper(OptimizationStepper):
     def _params(optimizer):
         return [p for group in optimizer.param_groups for p in group["params"]]
 
-    def _descend(self, trainer, optimizer, losses: TensorDictBase, keys, out: TensorDictBase, norm_name: str) -> None:
-        """One optimizer step on the sum of ``losses[keys]``, recorded in ``out``."""
+    def _descend(self, trainer, optimizer, losses: TensorDictBase, out: TensorDictBase, norm_name: str) -> None:
+        """One optimizer step on the sum of the ``loss_*`` entries of ``losses``, recorded in ``out``."""
         optimizer.zero_grad()
-        sum(losses[k] for k in keys).backward()
+        sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
         gn = _clip(self._params(optimizer), trainer.clip_grad_norm, trainer.clip_norm)
         optimizer.step()
         out.update(losses.detach())
         out.set(norm_name, torch.tensor(gn))
 
-    def _minibatches(self, n: int) -> list[torch.Tensor]:
-        order = torch.randperm(n)
-        size = self.minibatch_size or n
-        return [order[i:i + size] for i in range(0, n, size)]
+    def _pass(self, data: TensorDictBase, split: bool) -> list[TensorDictBase]:
+        """One pass over ``data``: the batch itself, or (``split``) its transitions in shuffled minibatches."""
+        if not split:
+            return [data]
+        order = torch.randperm(data.batch_size[0])
+        size = self.minibatch_size or len(order)
+        return [data[order[i:i + size]] for i in range(0, len(order), size)]
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         out = TensorDict({}, batch_size=[])
         minibatched = self.minibatch_size is not None
         surrogate = minibatched or getattr(trainer.loss_module, "clip_epsilon", None) is not None
         flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
-
-        def critic_keys(losses):
-            return [k for k in losses.keys() if k.startswith("loss_")]
-
+        critic_data, critic_method = (flat, "minibatch_critic_loss") if minibatched else (sub_batch, "critic_loss")
         for _ in range(self.critic_steps):
-            if minibatched:
-                for idx in self._minibatches(flat.batch_size[0]):
-                    losses = trainer.compute_loss(flat[idx], method="minibatch_critic_loss")
-                    self._descend(trainer, self.critic_optimizer, losses, critic_keys(losses), out, "grad_norm_critic")
-            else:
-                losses = trainer.compute_loss(sub_batch, method="critic_loss")
-                self._descend(trainer, self.critic_optimizer, losses, critic_keys(losses), out, "grad_norm_critic")
+            for data in self._pass(critic_data, minibatched):
+                losses = trainer.compute_loss(data, method=critic_method)
+                self._descend(trainer, self.critic_optimizer, losses, out, "grad_norm_critic")
         if surrogate and self.actor_steps:
             flat = trainer.compute_loss(flat, method="add_advantage")
+        actor_data, actor_method = (flat, "surrogate_loss") if surrogate else (sub_batch, "actor_loss")
         for _ in range(self.actor_steps):
-            if surrogate:
-                for idx in self._minibatches(flat.batch_size[0]):
-                    losses = trainer.compute_loss(flat[idx], method="surrogate_loss")
-                    self._descend(trainer, self.actor_optimizer, losses, ["loss_objective"], out, "grad_norm_actor")
-            else:
-                losses = trainer.compute_loss(sub_batch, method="actor_loss")
-                self._descend(trainer, self.actor_optimizer, losses, ["loss_objective"], out, "grad_norm_actor")
+            for data in self._pass(actor_data, surrogate):
+                losses = trainer.compute_loss(data, method=actor_method)
+                self._descend(trainer, self.actor_optimizer, losses, out, "grad_norm_actor")
         self.actor_optimizer.zero_grad()
         self.critic_optimizer.zero_grad()
         return out
