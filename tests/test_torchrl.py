@@ -31,6 +31,7 @@ from pg_ext.torchrl import (
     PGLoss,
     PGTrainer,
     QVACLoss,
+    QVACOptimizationStepper,
     QVACTrainer,
     TrajectoryLayoutError,
     make_batched_env,
@@ -427,6 +428,39 @@ def test_qvac_surrogate_first_step_is_the_gradient_of_8_17(normalize):
     assert float(loss.surrogate_loss(flat)["clip_fraction"]) > 0.0
     with pytest.raises(ValueError, match="clip_epsilon must be > 0 or None; got 0"):
         QVACLoss(actor, _qvalue(), _value(), clip_epsilon=0)
+
+
+def test_qvac_stepper_repeated_actor_steps_importance_weight_the_old_samples():
+    """With actor_steps > 1 the later whole-batch steps follow the surrogate's ratio-weighted
+    gradient (as SB3's QVAC with n_actor_epochs > 1), not (8.17)'s plain estimate again."""
+    from types import SimpleNamespace
+
+    def fresh():
+        torch.manual_seed(0)
+        actor, _ = _actor()
+        loss = QVACLoss(actor, _qvalue(), _value(), consistency_coeff=0.0)
+        trainer = SimpleNamespace(loss_module=loss, clip_grad_norm=True, clip_norm=None,
+                                  compute_loss=lambda data, method: getattr(loss, method)(data))
+        return actor, loss, [torch.optim.SGD(actor.parameters(), lr=0.5)], trainer
+
+    td = _batch(lengths=[9, 5, 9, 9, 2, 9])
+    actor, loss, (sgd,), trainer = fresh()
+    stepper = QVACOptimizationStepper(sgd, torch.optim.SGD(loss.qvalue_network.parameters(), lr=0.1),
+                                      critic_steps=0, actor_steps=2)
+    out = stepper.step(trainer, td)
+    assert float(out["approx_kl"]) != 0.0  # the second step's ratio is not 1
+    stepped = [p.detach().clone() for p in actor.parameters()]
+
+    for ratio_weighted in (True, False):
+        ref_actor, ref_loss, (ref_sgd,), _ = fresh()
+        flat = ref_loss.add_advantage(ref_loss.transitions(td))
+        for _ in range(2):
+            ref_sgd.zero_grad()
+            objective = ref_loss.surrogate_loss(flat) if ratio_weighted else ref_loss.actor_loss(td)
+            objective["loss_objective"].backward()
+            ref_sgd.step()
+        same = all(torch.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(stepped, ref_actor.parameters()))
+        assert same == ratio_weighted
 
 
 def test_qvac_trainer_minibatch_passes_take_one_step_per_minibatch():

@@ -230,7 +230,9 @@ def batch_next_actions(actions: torch.Tensor, final_next_actions: torch.Tensor |
     the batch (the episode was truncated, or ends): pass ``final_next_actions`` (n, m),
     sampled from the policy at ``next_obs[:, -1]``, or leave it ``None`` and the returned
     ``valid`` mask (n, T) drops those transitions. (After a *termination* the next action
-    is never used.)
+    is never used.) The rows are taken as unpadded: where a row's valid steps end before T,
+    its last valid step gets the padding's action, and the caller replaces it (by one
+    sampled at that step's next observation, as the SB3 and TorchRL QVAC do).
     """
     if actions.ndim != 3:
         raise ValueError(f"actions must have shape (n_traj, T, act_dim); got {tuple(actions.shape)}")
@@ -511,7 +513,7 @@ def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
     ratio = torch.exp(log_probs - old_log_probs.detach())
     surrogate = ratio * advantages
     if clip_range is None:
-        return -surrogate.mean(), torch.zeros((), dtype=ratio.dtype)
+        return -surrogate.mean(), torch.zeros((), dtype=ratio.dtype, device=ratio.device)
     clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * advantages
     clip_fraction = ((ratio - 1.0).abs() > clip_range).to(ratio.dtype).mean().detach()
     return -torch.min(surrogate, clipped).mean(), clip_fraction

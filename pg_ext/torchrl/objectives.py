@@ -812,7 +812,14 @@ class QVACLoss(LossModule):
         return TensorDict(self._critic_losses(self._prepare(tensordict)), batch_size=[])
 
     def actor_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """``loss_objective`` (and advantage statistics) with the current critics: gradients reach the actor only."""
+        """``loss_objective`` (and advantage statistics) with the current critics: gradients reach the actor only.
+
+        The loss is averaged over the batch's valid steps, the sample mean of (8.17)'s
+        expectation over states (and TorchRL's convention). The SB3 :class:`~pg_ext.sb3.QVAC`'s
+        single step sums each segment's steps and averages over the segments, the scale of
+        (8.11) and of the SB3 PG, a gradient larger by the mean segment length: the same
+        direction, and Adam's steps hardly depend on the scale; a gradient-norm clip or plain
+        SGD do."""
         return TensorDict(self._actor_losses(self._prepare(tensordict)), batch_size=[])
 
     # -- minibatches of transitions
@@ -860,8 +867,8 @@ class QVACLoss(LossModule):
         return _sum_to(dist.log_prob(td.get(self.tensor_keys.action)), td.batch_dims)
 
     def surrogate_loss(self, flat: TensorDictBase) -> TensorDictBase:
-        """``loss_objective``: the clipped surrogate of (8.17) (:func:`pg_ext.core.critics.clipped_surrogate_loss`,
-        ``clip_epsilon``) on transitions with :meth:`add_advantage`'s data; at the sampling
+        """``loss_objective``: the surrogate of (8.17) (:func:`pg_ext.core.critics.clipped_surrogate_loss`;
+        its ratio clipped to ``clip_epsilon`` when that is set) on transitions with :meth:`add_advantage`'s data; at the sampling
         parameters its gradient is (8.17)'s estimate. Also ``clip_fraction`` and ``approx_kl``."""
         if ("qvac", "advantage") not in flat.keys(True):
             raise KeyError("QVACLoss.surrogate_loss takes transitions after QVACLoss.add_advantage(transitions)")

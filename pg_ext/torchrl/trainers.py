@@ -165,11 +165,15 @@ class QVACOptimizationStepper(OptimizationStepper):
 
     A pass is one step on the whole batch (the chapter's form), or, with ``minibatch_size``,
     one shuffled pass of steps on minibatches of the batch's transitions
-    (:meth:`~pg_ext.torchrl.QVACLoss.transitions`), as PPO takes its epochs. The actor's loss
-    is (8.17)'s, ``QVACLoss.actor_loss``, on whole batches without a clip range; with
-    ``minibatch_size`` or the loss's ``clip_epsilon`` it is the clipped surrogate
-    ``QVACLoss.surrogate_loss`` of the advantages and log-probabilities fixed after the
-    critic passes, whose first step is (8.17)'s. Gradients are clipped with the trainer's
+    (:meth:`~pg_ext.torchrl.QVACLoss.transitions`), as PPO takes its epochs. With one
+    whole-batch actor step and no clip range, the actor's loss is (8.17)'s,
+    ``QVACLoss.actor_loss``. Otherwise (``minibatch_size``, ``actor_steps > 1`` or the
+    loss's ``clip_epsilon``) it is the surrogate ``QVACLoss.surrogate_loss`` of the
+    advantages and log-probabilities fixed after the critic passes (its ratio clipped when
+    ``clip_epsilon`` is set): its first step is (8.17)'s, and the importance ratio keeps
+    the later steps on samples of the earlier policy estimates of the same gradient, as the
+    SB3 :class:`~pg_ext.sb3.QVAC` does with ``n_actor_epochs > 1``; repeating (8.17)'s
+    plain estimate on those samples would not be. Gradients are clipped with the trainer's
     ``clip_grad_norm``/``clip_norm``. Returns the last critic losses, the last actor loss,
     both gradient norms and, for the surrogate, ``clip_fraction`` and ``approx_kl``.
     """
@@ -210,7 +214,8 @@ class QVACOptimizationStepper(OptimizationStepper):
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         out = TensorDict({}, batch_size=[])
         minibatched = self.minibatch_size is not None
-        surrogate = minibatched or getattr(trainer.loss_module, "clip_epsilon", None) is not None
+        surrogate = (minibatched or self.actor_steps > 1
+                     or getattr(trainer.loss_module, "clip_epsilon", None) is not None)
         flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
         critic_data, critic_method = (flat, "minibatch_critic_loss") if minibatched else (sub_batch, "critic_loss")
         for _ in range(self.critic_steps):
@@ -247,8 +252,9 @@ class QVACTrainer(OnPolicyTrainer):
     :class:`QVACOptimizationStepper`: per collected batch, ``critic_steps`` warm-started
     steps on the critics' TD losses (8.14), (8.16) (and the consistency penalty), then
     ``actor_steps`` steps on (8.17) with the fitted critics -- the chapter's three-step
-    actor-critic loop. No GAE, no replay buffer: the whole batch, in time order, is the
-    data of each step. Other keyword arguments are the ``OnPolicyTrainer``'s.
+    actor-critic loop. No GAE, no replay buffer: each step's data is the batch just
+    collected, whole and in time order, or, with ``minibatch_size``, a shuffled minibatch of
+    its transitions. Other keyword arguments are the ``OnPolicyTrainer``'s.
 
     Args:
         collector: a TorchRL collector (``torchrl.collectors.Collector``).
