@@ -17,17 +17,21 @@ across other seeds up to about 1.2% / 0.4% / 3% / 0.004 and 3.2% / 0.4%.) The li
 least-squares argmin of (8.14) misses H by 45% on the same data (double-sampling bias).
 """
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from pg_ext.core.critics import (
     CRITIC_KINDS,
+    MAX_LOG_RATIO,
     advantage,
     advantage_actor_loss,
     batch_next_actions,
     clipped_surrogate_loss,
     consistency_penalty,
+    importance_ratio,
     least_squares_fit,
     lstd_q,
     lstd_v,
@@ -297,6 +301,29 @@ def test_clipped_surrogate_stops_the_gradient_outside_the_trust_region():
     assert unclipped.item() == pytest.approx(-(ratio * adv).mean().item())
     with pytest.raises(ValueError, match="clip_range must be > 0"):
         clipped_surrogate_loss(logp, old, adv, 0.0)
+
+
+def test_importance_ratio_caps_an_overflowing_ratio_and_keeps_a_gradient():
+    """A log-ratio of 100 overflows exp in float32 (inf, then NaN gradients even on the clipped
+    branch); capped, rho = e^20 with the gradient rescaled, and rho below the cap is untouched."""
+    old = torch.zeros(3)
+    logp = torch.tensor([100.0, 0.1, -3.0], requires_grad=True)
+    adv = torch.tensor([-1.0, 1.0, 2.0])
+    raw, _ = clipped_surrogate_loss(logp, old, adv, 0.2, max_log_ratio=None)
+    raw.backward()
+    assert not torch.isfinite(raw) and not torch.isfinite(logp.grad).all()  # the failure the cap prevents
+    logp.grad = None
+    loss, _ = clipped_surrogate_loss(logp, old, adv, 0.2)
+    loss.backward()
+    big = math.exp(MAX_LOG_RATIO)
+    # sample 0: a < 0 picks the unclipped rho a = e^20 * -1; sample 1 is inside the region;
+    # sample 2 (a > 0, rho < 1 - eps) is not clipped by min and keeps rho a
+    rho1, rho2 = math.exp(0.1), math.exp(-3.0)
+    assert loss.item() == pytest.approx(-(-big + rho1 + 2 * rho2) / 3, rel=1e-6)
+    torch.testing.assert_close(logp.grad, torch.tensor([big / 3, -rho1 / 3, -2 * rho2 / 3]))
+    torch.testing.assert_close(importance_ratio(logp, old)[1:], logp.detach()[1:].exp())
+    with pytest.raises(ValueError, match="max_log_ratio must be > 0 or None; got 0"):
+        clipped_surrogate_loss(logp, old, adv, 0.2, max_log_ratio=0)
 
 
 def test_target_losses_are_the_mse_and_train_the_critic_only():

@@ -33,6 +33,7 @@ from torch import nn
 from pg_ext.core.returns import td_targets
 
 __all__ = [
+    "MAX_LOG_RATIO",
     "CRITIC_KINDS",
     "TD_TARGETS",
     "LSTD_METHODS",
@@ -43,6 +44,7 @@ __all__ = [
     "make_v_critic",
     "advantage_actor_loss",
     "clipped_surrogate_loss",
+    "importance_ratio",
     "q_target_loss",
     "v_target_loss",
     "linear_features",
@@ -488,8 +490,28 @@ def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask
     return loss, mean, std
 
 
+MAX_LOG_RATIO = 20.0
+
+
+def importance_ratio(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
+                     max_log_ratio: float | None = MAX_LOG_RATIO) -> torch.Tensor:
+    """rho = u_theta(u | x) / u_theta_old(u | x) of the old samples, capped at exp(``max_log_ratio``).
+
+    The cap guards against overflow: a log-ratio past ~88 makes rho inf in float32, and then
+    the loss, and the backward pass even through the clipped branch (0 * inf), are NaN. It
+    lifts the constant old log-probability instead of clamping rho, so a capped sample keeps
+    a gradient, rescaled (as TorchRL's ``max_importance_ratio``). Below the cap rho and its
+    gradient are exactly those of exp(log_probs - old_log_probs). ``None``: no cap.
+    """
+    old = old_log_probs.detach()
+    if max_log_ratio is not None:
+        old = torch.maximum(old, log_probs.detach() - max_log_ratio)
+    return torch.exp(log_probs - old)
+
+
 def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
-                           clip_range: float | None = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+                           clip_range: float | None = 0.2,
+                           max_log_ratio: float | None = MAX_LOG_RATIO) -> tuple[torch.Tensor, torch.Tensor]:
     """The clipped surrogate of PPO (Schulman et al. 2017, eq. 7), minus, for several actor steps
     on one batch of (8.17).
 
@@ -499,18 +521,23 @@ def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
     :func:`advantage_actor_loss`; after the first step rho reweights the old samples to the
     new policy, and the clip removes the incentive to move rho beyond [1 - eps, 1 + eps]:
     the trust region that the chapter's discussion (8.6, items 4-5) names TRPO and PPO for.
-    ``clip_range=None`` leaves rho unclipped (plain importance weighting).
+    ``clip_range=None`` leaves rho unclipped (plain importance weighting). rho comes from
+    :func:`importance_ratio`, capped at exp(``max_log_ratio``) against overflow (a policy whose
+    scale has collapsed can give an old sample a log-ratio in the hundreds).
 
     :param log_probs: log u_theta(u | x) under the current parameters, ``(N,)``
     :param old_log_probs: the same under the parameters that sampled u (detached), ``(N,)``
     :param advantages: a(x, u), ``(N,)`` (detached)
     :param clip_range: eps > 0, or None
+    :param max_log_ratio: the cap of log rho (see :func:`importance_ratio`), or None
     :return: ``(loss, fraction of samples whose ratio was clipped)``
     """
     if clip_range is not None and not clip_range > 0:
         raise ValueError(f"clip_range must be > 0 or None; got {clip_range}")
+    if max_log_ratio is not None and not max_log_ratio > 0:
+        raise ValueError(f"max_log_ratio must be > 0 or None; got {max_log_ratio}")
     advantages = advantages.detach()
-    ratio = torch.exp(log_probs - old_log_probs.detach())
+    ratio = importance_ratio(log_probs, old_log_probs, max_log_ratio)
     surrogate = ratio * advantages
     if clip_range is None:
         return -surrogate.mean(), torch.zeros((), dtype=ratio.dtype, device=ratio.device)
