@@ -503,6 +503,8 @@ def importance_ratio(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
     a gradient, rescaled (as TorchRL's ``max_importance_ratio``). Below the cap rho and its
     gradient are exactly those of exp(log_probs - old_log_probs). ``None``: no cap.
     """
+    if max_log_ratio is not None and not max_log_ratio > 0:
+        raise ValueError(f"max_log_ratio must be > 0 or None; got {max_log_ratio}")
     old = old_log_probs.detach()
     if max_log_ratio is not None:
         old = torch.maximum(old, log_probs.detach() - max_log_ratio)
@@ -534,8 +536,6 @@ def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
     """
     if clip_range is not None and not clip_range > 0:
         raise ValueError(f"clip_range must be > 0 or None; got {clip_range}")
-    if max_log_ratio is not None and not max_log_ratio > 0:
-        raise ValueError(f"max_log_ratio must be > 0 or None; got {max_log_ratio}")
     advantages = advantages.detach()
     ratio = importance_ratio(log_probs, old_log_probs, max_log_ratio)
     surrogate = ratio * advantages

@@ -203,13 +203,13 @@ class QVACOptimizationStepper(OptimizationStepper):
         out.update(losses.detach())
         out.set(norm_name, torch.tensor(gn))
 
-    def _pass(self, data: TensorDictBase, split: bool) -> list[TensorDictBase]:
-        """One pass over ``data``: the batch itself, or (``split``) its transitions in shuffled minibatches."""
-        if not split:
+    def _pass(self, data: TensorDictBase) -> list[TensorDictBase]:
+        """One pass over ``data``: the data whole, or, with ``minibatch_size``, its transitions in
+        shuffled minibatches (a whole-batch step needs no shuffle: its loss is a mean)."""
+        if self.minibatch_size is None:
             return [data]
         order = torch.randperm(data.batch_size[0])
-        size = self.minibatch_size or len(order)
-        return [data[order[i:i + size]] for i in range(0, len(order), size)]
+        return [data[order[i:i + self.minibatch_size]] for i in range(0, len(order), self.minibatch_size)]
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         out = TensorDict({}, batch_size=[])
@@ -219,14 +219,14 @@ class QVACOptimizationStepper(OptimizationStepper):
         flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
         critic_data, critic_method = (flat, "minibatch_critic_loss") if minibatched else (sub_batch, "critic_loss")
         for _ in range(self.critic_steps):
-            for data in self._pass(critic_data, minibatched):
+            for data in self._pass(critic_data):
                 losses = trainer.compute_loss(data, method=critic_method)
                 self._descend(trainer, self.critic_optimizer, losses, out, "grad_norm_critic")
         if surrogate and self.actor_steps:
             flat = trainer.compute_loss(flat, method="add_advantage")
         actor_data, actor_method = (flat, "surrogate_loss") if surrogate else (sub_batch, "actor_loss")
         for _ in range(self.actor_steps):
-            for data in self._pass(actor_data, surrogate):
+            for data in self._pass(actor_data):
                 losses = trainer.compute_loss(data, method=actor_method)
                 self._descend(trainer, self.actor_optimizer, losses, out, "grad_norm_actor")
         self.actor_optimizer.zero_grad()
