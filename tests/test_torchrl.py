@@ -463,6 +463,77 @@ def test_qvac_stepper_repeated_actor_steps_importance_weight_the_old_samples():
         assert same == ratio_weighted
 
 
+def _mean_normal_entropy(actor_net, td, mask) -> torch.Tensor:
+    """The policy's entropy by hand: sum_i (1/2) log(2 pi e sigma_i^2) per step, averaged over the valid steps."""
+    _, scale = NormalParamExtractor()(actor_net(td["observation"]))
+    per_step = (0.5 * torch.log(2 * torch.pi * torch.e * scale**2)).sum(-1)
+    return (per_step * mask).sum() / mask.sum()
+
+
+@pytest.mark.parametrize("loss_name", ["PGLoss", "QVACLoss"])
+def test_entropy_bonus_is_minus_coeff_times_the_mean_entropy_and_moves_only_the_actor(loss_name):
+    actor, net = _actor()
+    q, v = _qvalue(), _value()
+    lengths = [9, 5, 9, 9, 2, 9]
+    td = _batch(lengths=lengths)
+    mask = (torch.arange(9)[None, :] < torch.tensor(lengths)[:, None]).float()
+    make = {"PGLoss": lambda **kw: PGLoss(actor, v, baseline="value", form="reward_to_go", **kw),
+            "QVACLoss": lambda **kw: QVACLoss(actor, q, v, consistency_coeff=0.0, **kw)}[loss_name]
+    plain, bonus = make(), make(entropy_coeff=0.1)
+    assert "loss_entropy" not in plain(td).keys() and "loss_entropy" not in plain.out_keys
+    out = bonus(td)
+    assert set(out.keys()) == set(bonus.out_keys) >= {"loss_entropy", "entropy"}
+    expected = _mean_normal_entropy(net, td, mask)
+    torch.testing.assert_close(out["entropy"], expected.detach())
+    torch.testing.assert_close(out["loss_entropy"], -0.1 * expected)
+    torch.testing.assert_close(out["loss_objective"], plain(td)["loss_objective"])  # the estimate is untouched
+    _zero(actor, q, v)
+    out["loss_entropy"].backward()
+    assert _moved(actor) and not _moved(q) and not _moved(v)
+    with pytest.raises(ValueError, match=f"{loss_name}: entropy_coeff must be >= 0; got -1"):
+        make(entropy_coeff=-1)
+    with pytest.raises(ValueError, match=f"{loss_name}: samples_mc_entropy must be >= 1; got 0"):
+        make(entropy_coeff=0.1, samples_mc_entropy=0)
+
+
+def test_qvac_entropy_bonus_rides_with_every_actor_loss_and_reaches_the_stepper():
+    actor, net = _actor()
+    loss = QVACLoss(actor, _qvalue(), _value(), consistency_coeff=0.0, entropy_coeff=0.05, clip_epsilon=0.2)
+    td = _batch(lengths=[9, 5, 9, 9, 2, 9])
+    flat = loss.add_advantage(loss.transitions(td))
+    on_batch, on_transitions = loss.actor_loss(td), loss.surrogate_loss(flat)
+    torch.testing.assert_close(on_transitions["loss_entropy"], on_batch["loss_entropy"])
+    assert "loss_entropy" not in loss.critic_loss(td).keys()
+    # the stepper's actor step descends on it too: it sums every loss_* entry
+    stepper = QVACOptimizationStepper(torch.optim.SGD(actor.parameters(), lr=0.1),
+                                      torch.optim.SGD(loss.qvalue_network.parameters(), lr=0.1), critic_steps=1)
+    from types import SimpleNamespace
+    trainer = SimpleNamespace(loss_module=loss, clip_grad_norm=True, clip_norm=None,
+                              compute_loss=lambda data, method: getattr(loss, method)(data))
+    assert {"loss_entropy", "entropy"} <= set(stepper.step(trainer, td).keys())
+
+
+def test_entropy_of_a_tanh_normal_is_estimated_by_reparameterised_samples():
+    """TanhNormal has no closed-form entropy: the loss uses -mean log u(u_j | x) over samples,
+    which must match H(Normal) + E[log(1 - tanh(z)^2)] (the change of variables) and carry a gradient."""
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(D_OBS, 2 * D_ACT), NormalParamExtractor())
+    actor = ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
+                               distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0})
+    td = _batch(n=2, T=3)
+    loss = QVACLoss(actor, _qvalue(), _value(), consistency_coeff=0.0, entropy_coeff=1.0,
+                    samples_mc_entropy=20_000)
+    out = loss.actor_loss(td)
+    with torch.no_grad():
+        loc, scale = net(td["observation"])
+        z = Normal(loc, scale).sample((20_000,), )
+        by_hand = (Normal(loc, scale).entropy() + torch.log1p(-torch.tanh(z) ** 2).mean(0)).sum(-1).mean()
+    torch.testing.assert_close(out["entropy"], by_hand, atol=0.02, rtol=0.0)
+    _zero(actor)
+    out["loss_entropy"].backward()
+    assert _moved(actor)
+
+
 def test_qvac_trainer_minibatch_passes_take_one_step_per_minibatch():
     env = make_batched_env("classic/Pendulum-v1", 2, seed=0)
     actor = _pendulum_actor()

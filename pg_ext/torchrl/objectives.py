@@ -160,6 +160,34 @@ def _check_probabilistic_actor(actor, loss_name: str) -> None:
                          f"get_dist gives u_theta(. | x); got {type(actor).__name__}")
 
 
+def _check_entropy_options(loss_name: str, entropy_coeff: float, samples_mc_entropy: int) -> None:
+    if not entropy_coeff >= 0:
+        raise ValueError(f"{loss_name}: entropy_coeff must be >= 0; got {entropy_coeff}")
+    if samples_mc_entropy < 1:
+        raise ValueError(f"{loss_name}: samples_mc_entropy must be >= 1; got {samples_mc_entropy}")
+
+
+def _entropy_bonus(actor: nn.Module, td: TensorDictBase, mask: torch.Tensor, coeff: float, samples: int) -> dict:
+    """``entropy``, the policy's entropy averaged over the valid steps of ``td``, and
+    ``loss_entropy`` = -coeff x entropy: the exploration bonus of TorchRL's A2C and PPO losses
+    (``entropy_coeff``) and of SB3's ``ent_coef``, not part of the chapter's estimators.
+
+    The distribution's own entropy where it has one (a Normal, a Categorical); otherwise
+    (a TanhNormal) the Monte-Carlo estimate -mean_j log u_theta(u_j | x) over ``samples``
+    reparameterised draws u_j, as TorchRL's losses estimate it, so the bonus has a gradient.
+    """
+    dist = actor.get_dist(td.select(*actor.in_keys, strict=True))
+    try:
+        entropy = dist.entropy()
+    except NotImplementedError:
+        draws = dist.rsample((samples,))
+        entropy = -dist.log_prob(draws).mean(0)
+    entropy = _sum_to(entropy, td.batch_dims)
+    weights = mask.to(entropy.dtype)
+    mean = (entropy * weights).sum() / weights.sum().clamp(min=1.0)
+    return {"entropy": mean.detach(), "loss_entropy": -coeff * mean}
+
+
 class _ActorLogProb(nn.Module):
     """log u_theta(u | x) of a TorchRL actor as a function of tensors: ``forward(obs, actions)``.
 
@@ -376,6 +404,11 @@ class PGLoss(LossModule):
         value_coeff (float): weight of ``loss_value``.
         td_target (str): ``"semi_gradient"`` (default) or ``"residual"`` TD target for v.
         allow_partial_trajectories (bool): accept rows that start mid-episode.
+        entropy_coeff (float): weight of an entropy bonus, ``loss_entropy`` = -entropy_coeff x
+            the policy's mean entropy over the valid steps (TorchRL's ``entropy_coeff``, SB3's
+            ``ent_coef``; not in the chapter's estimate). Defaults to 0 (no ``loss_entropy``).
+        samples_mc_entropy (int): draws for the entropy's Monte-Carlo estimate where the
+            distribution has no closed form (a TanhNormal). Defaults to 1.
 
     The keys (``set_keys``): ``action``, ``reward``, ``done``, ``terminated``, ``value``
     (the critic's output), ``mask`` (valid steps), ``step_count``.
@@ -418,8 +451,9 @@ class PGLoss(LossModule):
                  *, baseline: str = "optimal", form: str = "whole", gamma: float = 0.99,
                  optimal_estimate: str = "batch", mean_estimate: str = "batch", state_discount: bool = True,
                  value_coeff: float = 1.0, td_target: str = "semi_gradient",
-                 allow_partial_trajectories: bool = False):
+                 allow_partial_trajectories: bool = False, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
         check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
+        _check_entropy_options("PGLoss", entropy_coeff, samples_mc_entropy)
         if td_target not in TD_TARGETS:
             raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
         if baseline == "value" and critic_network is None:
@@ -444,6 +478,8 @@ class PGLoss(LossModule):
         self.value_coeff = float(value_coeff)
         self.td_target = td_target
         self.allow_partial_trajectories = allow_partial_trajectories
+        self.entropy_coeff = float(entropy_coeff)
+        self.samples_mc_entropy = int(samples_mc_entropy)
         keys = getattr(actor_network, "dist_sample_keys", None)
         if keys:
             self.set_keys(action=keys[0])
@@ -471,7 +507,8 @@ class PGLoss(LossModule):
 
     @property
     def out_keys(self):
-        return ["loss_objective", *(["loss_value"] if self.critic_network is not None else []), "return_mean"]
+        return ["loss_objective", *(["loss_value"] if self.critic_network is not None else []),
+                *(["loss_entropy", "entropy"] if self.entropy_coeff > 0 else []), "return_mean"]
 
     # -- pieces
 
@@ -533,6 +570,8 @@ class PGLoss(LossModule):
         out = TensorDict({"loss_objective": loss_objective, "return_mean": J.detach()}, batch_size=[])
         if self.critic_network is not None:
             out.set("loss_value", self.value_coeff * self._value_loss(td, batch.mask))
+        if self.entropy_coeff > 0:
+            out.update(_entropy_bonus(self.actor_network, td, batch.mask, self.entropy_coeff, self.samples_mc_entropy))
         return out
 
     def _value_loss(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
@@ -611,6 +650,10 @@ class QVACLoss(LossModule):
         clip_epsilon (float, optional): the actor's loss on :meth:`transitions` minibatches
             (:meth:`surrogate_loss`) is PPO's clipped surrogate of (8.17) with this clip
             range; ``None`` leaves the ratio unclipped. Defaults to ``None``.
+        entropy_coeff (float): weight of the entropy bonus in the actor's losses (TorchRL's
+            ``entropy_coeff``, the SB3 QVAC's ``ent_coef``). Defaults to 0 (none).
+        samples_mc_entropy (int): draws for the entropy's Monte-Carlo estimate where the
+            distribution has no closed form (a TanhNormal). Defaults to 1.
 
     Minibatches. ``loss_qvalue``/``loss_value`` are means over the valid steps, so they can be
     taken on any subset of them once u_{k+1} is fixed: :meth:`transitions` flattens a batch
@@ -653,8 +696,9 @@ class QVACLoss(LossModule):
                  value_network: TensorDictModuleBase, *, consistency_coeff: float = 0.1, consistency_samples: int = 4,
                  consistency_detach: str | None = None, gamma: float = 0.99, qvalue_coeff: float = 1.0,
                  value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False,
-                 clip_epsilon: float | None = None):
+                 clip_epsilon: float | None = None, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
         _check_probabilistic_actor(actor_network, "QVACLoss")
+        _check_entropy_options("QVACLoss", entropy_coeff, samples_mc_entropy)
         if clip_epsilon is not None and not clip_epsilon > 0:
             raise ValueError(f"QVACLoss: clip_epsilon must be > 0 or None; got {clip_epsilon}")
         if td_target not in TD_TARGETS:
@@ -678,6 +722,8 @@ class QVACLoss(LossModule):
         self.td_target = td_target
         self.normalize_advantage = normalize_advantage
         self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
+        self.entropy_coeff = float(entropy_coeff)
+        self.samples_mc_entropy = int(samples_mc_entropy)
         keys = getattr(actor_network, "dist_sample_keys", None)
         if keys:
             self.set_keys(action=keys[0])
@@ -723,7 +769,8 @@ class QVACLoss(LossModule):
     @property
     def out_keys(self):
         return ["loss_objective", "loss_qvalue", "loss_value",
-                *(["loss_consistency"] if self.consistency_coeff > 0 else []), "advantage_mean", "advantage_std"]
+                *(["loss_consistency"] if self.consistency_coeff > 0 else []),
+                *(["loss_entropy", "entropy"] if self.entropy_coeff > 0 else []), "advantage_mean", "advantage_std"]
 
     # -- pieces
 
@@ -801,7 +848,13 @@ class QVACLoss(LossModule):
             adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
         loss, mean, std = advantage_actor_loss(self._log_prob(p["td"]), adv, p["mask"],
                                                normalize=self.normalize_advantage)
-        return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std}
+        return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std,
+                **self._entropy_losses(p["td"], p["mask"])}
+
+    def _entropy_losses(self, td: TensorDictBase, mask: torch.Tensor) -> dict:
+        if self.entropy_coeff == 0:
+            return {}
+        return _entropy_bonus(self.actor_network, td, mask, self.entropy_coeff, self.samples_mc_entropy)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         p = self._prepare(tensordict)
@@ -875,5 +928,7 @@ class QVACLoss(LossModule):
         log_prob, old = self._log_prob(flat), flat.get(("qvac", "log_prob"))
         loss, clip_fraction = clipped_surrogate_loss(log_prob, old, flat.get(("qvac", "advantage")),
                                                      self.clip_epsilon)
+        every = torch.ones(flat.batch_size, dtype=torch.bool, device=flat.device)
         return TensorDict({"loss_objective": loss, "clip_fraction": clip_fraction,
-                           "approx_kl": (old - log_prob).mean().detach()}, batch_size=[])
+                           "approx_kl": (old - log_prob).mean().detach(), **self._entropy_losses(flat, every)},
+                          batch_size=[])
