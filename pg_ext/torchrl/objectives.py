@@ -27,6 +27,7 @@ from tensordict.utils import NestedKey
 from torch import distributions as D
 from torch import nn
 from torch.func import functional_call
+from torchrl.modules.distributions import has_analytic_entropy
 from torchrl.objectives.common import LossModule
 
 from pg_ext.core.critics import (
@@ -167,24 +168,29 @@ def _check_entropy_options(loss_name: str, entropy_coeff: float, samples_mc_entr
         raise ValueError(f"{loss_name}: samples_mc_entropy must be >= 1; got {samples_mc_entropy}")
 
 
-def _entropy_bonus(actor: nn.Module, td: TensorDictBase, mask: torch.Tensor, coeff: float, samples: int) -> dict:
+def _entropy_bonus(actor: nn.Module, td: TensorDictBase, mask: torch.Tensor | None, coeff: float,
+                   samples: int) -> dict:
     """``entropy``, the policy's entropy averaged over the valid steps of ``td``, and
     ``loss_entropy`` = -coeff x entropy: the exploration bonus of TorchRL's A2C and PPO losses
     (``entropy_coeff``) and of SB3's ``ent_coef``, not part of the chapter's estimators.
+    ``mask`` None: every step is valid.
 
-    The distribution's own entropy where it has one (a Normal, a Categorical); otherwise
-    (a TanhNormal) the Monte-Carlo estimate -mean_j log u_theta(u_j | x) over ``samples``
-    reparameterised draws u_j, as TorchRL's losses estimate it, so the bonus has a gradient.
+    The distribution's own entropy where it has one (a Normal, a Categorical: TorchRL's
+    ``has_analytic_entropy``); otherwise (a TanhNormal) the Monte-Carlo estimate
+    -mean_j log u_theta(u_j | x) over ``samples`` reparameterised draws u_j, as TorchRL's
+    losses estimate it, so the bonus has a gradient.
     """
     dist = actor.get_dist(td.select(*actor.in_keys, strict=True))
-    try:
+    if has_analytic_entropy(dist):
         entropy = dist.entropy()
-    except NotImplementedError:
-        draws = dist.rsample((samples,))
-        entropy = -dist.log_prob(draws).mean(0)
+    else:
+        entropy = -dist.log_prob(dist.rsample((samples,))).mean(0)
     entropy = _sum_to(entropy, td.batch_dims)
-    weights = mask.to(entropy.dtype)
-    mean = (entropy * weights).sum() / weights.sum().clamp(min=1.0)
+    if mask is None:
+        mean = entropy.mean()
+    else:
+        weights = mask.to(entropy.dtype)
+        mean = (entropy * weights).sum() / weights.sum().clamp(min=1.0)
     return {"entropy": mean.detach(), "loss_entropy": -coeff * mean}
 
 
@@ -851,7 +857,7 @@ class QVACLoss(LossModule):
         return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std,
                 **self._entropy_losses(p["td"], p["mask"])}
 
-    def _entropy_losses(self, td: TensorDictBase, mask: torch.Tensor) -> dict:
+    def _entropy_losses(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> dict:
         if self.entropy_coeff == 0:
             return {}
         return _entropy_bonus(self.actor_network, td, mask, self.entropy_coeff, self.samples_mc_entropy)
@@ -928,7 +934,6 @@ class QVACLoss(LossModule):
         log_prob, old = self._log_prob(flat), flat.get(("qvac", "log_prob"))
         loss, clip_fraction = clipped_surrogate_loss(log_prob, old, flat.get(("qvac", "advantage")),
                                                      self.clip_epsilon)
-        every = torch.ones(flat.batch_size, dtype=torch.bool, device=flat.device)
         return TensorDict({"loss_objective": loss, "clip_fraction": clip_fraction,
-                           "approx_kl": (old - log_prob).mean().detach(), **self._entropy_losses(flat, every)},
+                           "approx_kl": (old - log_prob).mean().detach(), **self._entropy_losses(flat)},
                           batch_size=[])
