@@ -6,8 +6,9 @@
 Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from rliable),
 the return at equal env steps (the last evaluation at or before the smallest budget on the
 task), env steps to the task's reward threshold, wall time and env steps per second. Across
-tasks: the IQM of normalised scores, (score - random) / (best - random), where random is
-the random-action floor and best the best IQM on that task. Ours against the built-ins:
+tasks: the IQM of normalised final returns (each at its algorithm's own budget),
+(score - random) / (best - random), where random is the random-action floor and best the
+best mean final return on that task. Ours against the built-ins:
 per task, the best of pg_ext's algorithms and the best of the frameworks' PPO/A2C at equal
 env steps, and ours at their own budgets, with a verdict only where the 95% CIs do not
 overlap. One PNG per task with every algorithm's mean curve and a shaded 95% bootstrap CI
@@ -162,7 +163,8 @@ def aggregate_table(grouped) -> str:
     if not scores:
         return ""
     lines = [
-        "### Across tasks (normalised: 0 = random actions, 1 = best IQM on the task)",
+        ("### Across tasks (final return at each algorithm's own budget, normalised: 0 = random actions, "
+         "1 = the best mean on the task; the first n seeds, n the fewest any task has)"),
         "",
         "| algorithm | tasks | IQM [95% CI] |",
         "|---|---:|---|",
