@@ -19,24 +19,51 @@ import time
 from pathlib import Path
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (0 seeds, workers or steps would silently run nothing)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1; got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1; got {value}")
+    return value
+
+
 def parse_args(argv=None):
+    from pg_ext.envs import get_task
+
+    from .algorithms import get_runner
     from .suites import SUITES
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--suite", choices=sorted(SUITES), default="quick")
     parser.add_argument("--tasks", nargs="+", help="task ids (default: the suite's)")
     parser.add_argument("--algos", nargs="+", help="algorithms (default: the suite's); see --list")
-    parser.add_argument("--seeds", type=int, help="number of seeds (default: the suite's)")
-    parser.add_argument("--budget", type=int, help="env steps per run, for every task and algorithm "
+    parser.add_argument("--seeds", type=_positive_int, help="number of seeds (default: the suite's)")
+    parser.add_argument("--budget", type=_positive_int, help="env steps per run, for every task and algorithm "
                         "(default: the suite's)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: cores)")
+    parser.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs (default: cores)")
     parser.add_argument("--out", type=Path, help="results folder (default: results/<suite>)")
     parser.add_argument("--retry-errors", action="store_true", help="run again the runs recorded as failed")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--list", action="store_true", help="list algorithms, tasks and suites, then exit")
     parser.add_argument("--dry-run", action="store_true",
                         help="print the runs not yet in the results folder (per task and algorithm), then exit")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    # unknown ids end here, as a usage error listing the known ones, before any run starts
+    for task in args.tasks or []:
+        try:
+            get_task(task)
+        except ValueError as err:
+            parser.error(f"--tasks: {err}")
+    for algo in args.algos or []:
+        try:
+            get_runner(algo)
+        except ValueError as err:
+            parser.error(f"--algos: {err}")
+    return args
 
 
 def estimated_seconds(spec, records: list[dict]) -> float | None:
@@ -89,9 +116,9 @@ def pending_table(specs, out: Path) -> str:
 
 def main(argv=None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from pg_ext.envs import get_task, list_tasks
+    from pg_ext.envs import list_tasks
 
-    from .algorithms import get_runner, known_algorithms
+    from .algorithms import known_algorithms
     from .report import build_report
     from .runner import run_suite
     from .suites import SUITES
@@ -106,12 +133,8 @@ def main(argv=None) -> None:
     suite = SUITES[args.suite]
     changes = {}
     if args.tasks:
-        for task in args.tasks:
-            get_task(task)  # an unknown id lists the known ones
         changes["tasks"] = list(args.tasks)
     if args.algos:
-        for algo in args.algos:
-            get_runner(algo)
         changes["algorithms"] = list(args.algos)
     if args.seeds:
         changes["seeds"] = args.seeds

@@ -305,11 +305,15 @@ def write_into_readme(readme: Path, report: str, command: str, start: str = READ
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=Path("results/quick"))
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--readme", type=Path, help="also write the report into this README's results section")
     args = parser.parse_args(argv)
+    if not load_records(args.results / "runs.jsonl"):
+        # an empty report must not replace the README's tables
+        parser.error(f"--results: no run records in {args.results / 'runs.jsonl'}")
     report = build_report(args.results, plots=not args.no_plots)
     print(report)
     if args.readme:

@@ -276,6 +276,33 @@ def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
     assert "--lam must be in [0, 1]; got [0.5, 1.5]" in capsys.readouterr().err
 
 
+def test_the_report_leaves_the_readme_alone_without_records(tmp_path, capsys):
+    from benchmarks.report import README_END, README_START, main
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_START}\nthe tables\n{README_END}\n")
+    with pytest.raises(SystemExit):
+        main(["--results", str(tmp_path / "empty"), "--readme", str(readme)])
+    assert f"--results: no run records in {tmp_path / 'empty' / 'runs.jsonl'}" in capsys.readouterr().err
+    assert readme.read_text() == f"intro\n{README_START}\nthe tables\n{README_END}\n"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "0"], "argument --seeds: expected an integer >= 1; got 0"),
+    (["--workers", "-2"], "argument --workers: expected an integer >= 1; got -2"),
+    (["--budget", "1e5"], "argument --budget: expected an integer >= 1; got '1e5'"),
+    (["--algos", "sb3/PPO", "sb3/PPPO"], "--algos: unknown algorithm 'sb3/PPPO'; known: sb3/PPO"),
+    (["--tasks", "dmc/cartpole"], "--tasks: unknown task id 'dmc/cartpole'; known task ids:"),
+])
+def test_the_main_job_names_bad_arguments_before_running_anything(argv, message, capsys, tmp_path):
+    from benchmarks.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main([*argv, "--out", str(tmp_path)])
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "runs.jsonl").exists()
+
+
 @pytest.mark.parametrize("algorithm, budget", [("torchrl/PG", 1600), ("torchrl/QVAC", 1000)])
 def test_torchrl_pg_qvac_runners_on_batched_pendulum(algorithm, budget):
     """The suite runs TorchRL's PG and QVAC on batched sub-envs (8 and 4): Pendulum's bounds (+-2, not
