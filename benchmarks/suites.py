@@ -73,10 +73,10 @@ FULL = Suite(
     eval_episodes=5,
     final_episodes=10,
     # the random-search methods are cheap per step and need more of them (ARS: 2-12M). Their
-    # TorchRL twins run the same core searchers but at 600-900 env steps/s here (TorchRL's
-    # batched env steps every sub-env until the slowest episode has ended), against
-    # 2,300-8,800 for the SB3 classes: 2M steps would be ~45 min per run, so they get 500k
-    # and are compared with the SB3 twins through the report's equal-steps column.
+    # TorchRL twins run the same core searchers but at fewer env steps/s here (TorchRL's
+    # batched env steps every sub-env until the slowest episode has ended; the report's
+    # steps/s column gives each run's rate), so they get 500k and are compared with the SB3
+    # twins through the report's equal-steps column.
     algorithm_budgets={"sb3/LSRS": 10, "sb3/CEM": 10, "torchrl/LSRS": 2.5, "torchrl/CEM": 2.5},
     # the random-search paper's HalfCheetah target (3000 within 3M steps, issue #4)
     run_budgets={("sb3/LSRS", "mujoco/HalfCheetah-v5"): 3_000_000},
