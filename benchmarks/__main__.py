@@ -53,16 +53,12 @@ def parse_args(argv=None):
                         help="print the runs not yet in the results folder (per task and algorithm), then exit")
     args = parser.parse_args(argv)
     # unknown ids end here, as a usage error listing the known ones, before any run starts
-    for task in args.tasks or []:
-        try:
-            get_task(task)
-        except ValueError as err:
-            parser.error(f"--tasks: {err}")
-    for algo in args.algos or []:
-        try:
-            get_runner(algo)
-        except ValueError as err:
-            parser.error(f"--algos: {err}")
+    for flag, ids, lookup in (("--tasks", args.tasks, get_task), ("--algos", args.algos, get_runner)):
+        for name in ids or []:
+            try:
+                lookup(name)
+            except ValueError as err:
+                parser.error(f"{flag}: {err}")
     return args
 
 

@@ -262,9 +262,10 @@ def plot_name(task: str) -> str:
 
 
 def build_report(results_dir: Path, plots: bool = True) -> str:
+    """The report of ``results_dir/runs.jsonl`` (also written to ``report.md``); no records: FileNotFoundError."""
     records = load_records(results_dir / "runs.jsonl")
     if not records:
-        return f"no runs in {results_dir / 'runs.jsonl'}"
+        raise FileNotFoundError(f"no run records in {results_dir / 'runs.jsonl'}")
     grouped = group(records)
     machine = next((r["versions"].get("machine") for r in records if r.get("versions")), "unknown")
     parts = [f"Results of {results_dir} ({len(records)} records; machine: {machine})", ""]
@@ -311,10 +312,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--readme", type=Path, help="also write the report into this README's results section")
     args = parser.parse_args(argv)
-    if not load_records(args.results / "runs.jsonl"):
-        # an empty report must not replace the README's tables
-        parser.error(f"--results: no run records in {args.results / 'runs.jsonl'}")
-    report = build_report(args.results, plots=not args.no_plots)
+    try:
+        report = build_report(args.results, plots=not args.no_plots)
+    except FileNotFoundError as err:  # before the README is touched: an empty report must not replace its tables
+        parser.error(f"--results: {err}")
     print(report)
     if args.readme:
         write_into_readme(args.readme, report, f"python -m benchmarks.report --results {args.results}")

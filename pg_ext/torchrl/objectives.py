@@ -173,13 +173,15 @@ def _entropy_bonus(actor: nn.Module, td: TensorDictBase, mask: torch.Tensor | No
     """``entropy``, the policy's entropy averaged over the valid steps of ``td``, and
     ``loss_entropy`` = -coeff x entropy: the exploration bonus of TorchRL's A2C and PPO losses
     (``entropy_coeff``) and of SB3's ``ent_coef``, not part of the chapter's estimators.
-    ``mask`` None: every step is valid.
+    ``mask`` None: every step is valid. ``coeff`` 0: no bonus, no entries (nothing is computed).
 
     The distribution's own entropy where it has one (a Normal, a Categorical: TorchRL's
     ``has_analytic_entropy``); otherwise (a TanhNormal) the Monte-Carlo estimate
     -mean_j log u_theta(u_j | x) over ``samples`` reparameterised draws u_j, as TorchRL's
     losses estimate it, so the bonus has a gradient.
     """
+    if coeff == 0:
+        return {}
     dist = actor.get_dist(td.select(*actor.in_keys, strict=True))
     if has_analytic_entropy(dist):
         entropy = dist.entropy()
@@ -576,8 +578,7 @@ class PGLoss(LossModule):
         out = TensorDict({"loss_objective": loss_objective, "return_mean": J.detach()}, batch_size=[])
         if self.critic_network is not None:
             out.set("loss_value", self.value_coeff * self._value_loss(td, batch.mask))
-        if self.entropy_coeff > 0:
-            out.update(_entropy_bonus(self.actor_network, td, batch.mask, self.entropy_coeff, self.samples_mc_entropy))
+        out.update(_entropy_bonus(self.actor_network, td, batch.mask, self.entropy_coeff, self.samples_mc_entropy))
         return out
 
     def _value_loss(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
@@ -858,8 +859,6 @@ class QVACLoss(LossModule):
                 **self._entropy_losses(p["td"], p["mask"])}
 
     def _entropy_losses(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> dict:
-        if self.entropy_coeff == 0:
-            return {}
         return _entropy_bonus(self.actor_network, td, mask, self.entropy_coeff, self.samples_mc_entropy)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
