@@ -46,7 +46,8 @@ def _torchrl_action(env, action, discrete):
 
 @pytest.mark.parametrize("task_id", ALL_TASKS)
 def test_three_makers_agree(task_id):
-    """Same shapes; for the same seed and actions, the same observations and rewards."""
+    """Same shapes; for the same seed, the same first observation (env 0 of each maker); for the
+    same actions, the same observations and rewards; and the same next episode after it."""
     spec = get_task(task_id)
     gym_env = make_gym_env(task_id, seed=3)
     vec_env = make_vec_env(task_id, n_envs=2, seed=3)
@@ -63,11 +64,13 @@ def test_three_makers_agree(task_id):
     else:
         assert tuple(rl_env.action_spec.shape) == gym_env.action_space.shape == vec_env.action_space.shape
 
-    # TorchRL's set_seed resets once with the seed, as make_gym_env does: the next reset of
-    # both is the second episode of the same stream.
-    obs, _ = gym_env.reset()
+    # the first reset() of each maker: SB3's VecEnv resets copy i with reset(seed=3 + i); the
+    # gymnasium and TorchRL makers start copy 0's episode too
+    vec_obs = vec_env.reset()
+    first, _ = gym_env.reset()
     td = rl_env.reset()
-    np.testing.assert_allclose(td["observation"].numpy(), obs, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(vec_obs[0], first)
+    np.testing.assert_allclose(td["observation"].numpy(), first, rtol=1e-6, atol=1e-6)
     gym_env.action_space.seed(0)
     for _ in range(5):
         action = gym_env.action_space.sample()
@@ -77,9 +80,12 @@ def test_three_makers_agree(task_id):
         np.testing.assert_allclose(td["observation"].numpy(), obs, rtol=1e-5, atol=1e-5)
         assert td["reward"].item() == pytest.approx(reward, rel=1e-5, abs=1e-6)
 
-    # SB3's VecEnv uses seed + i at its first reset, as gymnasium's reset(seed=...) does
-    vec_obs = vec_env.reset()
-    np.testing.assert_array_equal(vec_obs[0], gym_env.reset(seed=3)[0])
+    # the next reset continues the seed's stream in both: a new episode, the same one
+    second, _ = gym_env.reset()
+    np.testing.assert_allclose(rl_env.reset()["observation"].numpy(), second, rtol=1e-6, atol=1e-6)
+    assert not np.array_equal(second, first)
+    # and the first observations are gymnasium's reset(seed=...)'s
+    np.testing.assert_array_equal(gym_env.reset(seed=3)[0], first)
     np.testing.assert_array_equal(vec_obs[1], gym_env.reset(seed=4)[0])
     vec_obs, rewards, dones, infos = vec_env.step(np.stack([gym_env.action_space.sample()] * 2))
     assert vec_obs.shape == (2, *obs_shape) and rewards.shape == (2,)
@@ -106,15 +112,26 @@ def test_same_horizon_everywhere(task_id):
     rl_env.close()
 
 
-def test_torchrl_parallel_env_batches_workers():
+def test_torchrl_parallel_env_batches_workers_seeded_as_sb3_seeds_copies():
     env = make_torchrl_env("classic/Pendulum-v1", num_workers=2, seed=1)
     try:
         rollout = env.rollout(3)
         assert rollout.batch_size == torch.Size([2, 3])
         assert rollout["observation"].shape == (2, 3, 3)
         assert rollout["observation"].dtype == torch.float32
+        # worker i starts where copy i of make_vec_env(seed=1) does: reset(seed=1 + i)
+        vec_obs = make_vec_env("classic/Pendulum-v1", n_envs=2, seed=1).reset()
+        np.testing.assert_allclose(rollout["observation"][:, 0].numpy(), vec_obs, rtol=1e-6, atol=1e-6)
     finally:
         env.close()
+
+
+def test_gym_env_seeded_by_the_maker_can_step_at_once_and_an_explicit_seed_wins():
+    env = make_gym_env("classic/Pendulum-v1", seed=5)
+    env.step(np.zeros(1, dtype=np.float32))  # reset by the maker
+    np.testing.assert_array_equal(make_gym_env("classic/Pendulum-v1", seed=6).reset(seed=5)[0], env.reset()[0])
+    explicit = make_gym_env("classic/Pendulum-v1", seed=5)
+    np.testing.assert_array_equal(explicit.reset(seed=7)[0], make_gym_env("classic/Pendulum-v1", seed=7).reset()[0])
 
 
 def test_bad_worker_counts_raise():
