@@ -6,8 +6,9 @@
     python -m benchmarks --list
 
 Runs go to ``--out`` (default ``results/<suite>``) as they finish; started again, a
-suite skips the runs already recorded there. The report is printed at the end and can be
-rebuilt at any time with ``python -m benchmarks.report --results <out>``.
+suite skips the runs already recorded there (a torn last line, from a kill mid-write, is
+moved to ``runs.jsonl.torn`` and its run done again). The report is printed at the end and
+can be rebuilt at any time with ``python -m benchmarks.report --results <out>``.
 """
 
 from __future__ import annotations

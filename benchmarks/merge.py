@@ -14,26 +14,31 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .runner import append_record, load_records
+from .runner import append_records, load_records, set_aside_torn
 
 
 def merge(into: Path, sources: list[Path]) -> tuple[int, int]:
-    """Append the sources' new ok records to ``into/runs.jsonl``; return (merged, skipped)."""
+    """Append the sources' new ok records to ``into/runs.jsonl``; return (merged, skipped).
+
+    Sets aside the target's torn lines as a runner does, and adds the records in one atomic
+    rewrite: all or none."""
     target = into / "runs.jsonl"
+    for source in sources:  # before anything is written
+        if not (source / "runs.jsonl").exists():
+            raise FileNotFoundError(f"no run records in {source} (looked for {source / 'runs.jsonl'})")
+    set_aside_torn(target)
     have = {r["key"] for r in load_records(target) if r.get("status") == "ok"}  # a failed run may be replaced
-    merged = skipped = 0
+    new, skipped = [], 0
     for source in sources:
-        path = source / "runs.jsonl"
-        if not path.exists():
-            raise FileNotFoundError(f"no run records in {source} (looked for {path})")
-        for record in load_records(path):
+        for record in load_records(source / "runs.jsonl"):
             if record.get("status") != "ok" or record["key"] in have:
                 skipped += 1
                 continue
-            append_record(target, record)
+            new.append(record)
             have.add(record["key"])
-            merged += 1
-    return merged, skipped
+    if new:
+        append_records(target, new)
+    return len(new), skipped
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,7 +46,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--into", type=Path, required=True, help="the results folder to add to")
     parser.add_argument("sources", type=Path, nargs="+", help="results folders to take records from")
     args = parser.parse_args(argv)
-    merged, skipped = merge(args.into, args.sources)
+    try:
+        merged, skipped = merge(args.into, args.sources)
+    except FileNotFoundError as err:
+        parser.error(str(err))
     print(f"merged {merged} records into {args.into / 'runs.jsonl'} ({skipped} skipped: already there or not ok)")
 
 

@@ -3,6 +3,10 @@
 Each finished run is appended at once to ``<out>/runs.jsonl`` (one JSON object a line:
 config, versions, seed, curve, wall time, steps/s). A suite started again with the same
 ``--out`` skips the runs already there, so an interrupted suite resumes where it stopped.
+
+Before it adds records, a writer sets aside lines that are not records, a torn write's
+fragment, into ``runs.jsonl.torn`` (:func:`set_aside_torn`); every record is added by an
+atomic rewrite (:func:`append_records`). Every reader goes through :func:`load_records`.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 import traceback
 import warnings
@@ -83,28 +88,111 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     return record
 
 
-def load_records(path: Path) -> list[dict[str, Any]]:
-    """Every record in a ``runs.jsonl`` (a torn last line from an interrupted write is skipped)."""
+def _parse(path: Path) -> list[tuple[int, bytes, dict[str, Any] | None]]:
+    """(line number, line, its record or None) for each non-blank line of a ``runs.jsonl``.
+
+    Bytes, not text: a fragment is set aside exactly as it was, and a good line is kept byte for byte."""
     if not path.exists():
         return []
-    records = []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if not line:
+    rows = []
+    for number, line in enumerate(path.read_bytes().split(b"\n"), 1):
+        if not line.strip():
             continue
         try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
+            record = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            record = None
+        rows.append((number, line, record if isinstance(record, dict) else None))
+    return rows
+
+
+def load_records(path: Path) -> list[dict[str, Any]]:
+    """Every record in a ``runs.jsonl``: the one loader of the runner's resume, the report and merge.
+
+    A line that is not a record (a torn write: a kill mid-write leaves part of a line) is
+    skipped with a warning naming the file and line; a writer sets such lines aside first
+    (:func:`set_aside_torn`), so they do not stay in the way."""
+    records = []
+    for number, line, record in _parse(path):
+        if record is None:
+            _warn(f"{path} line {number} is not a complete record (a torn write?); skipped: {_clip(line)}")
+        else:
+            records.append(record)
     return records
 
 
+def set_aside_torn(path: Path) -> Path | None:
+    """Move the lines of ``path`` that are not records to ``<path>.torn`` and return that file (None: none).
+
+    A record added after a torn last line used to be glued onto it: one unreadable line, the
+    finished run lost and run again by the next start. The fragments are appended to the side
+    file (nothing is deleted), then ``path`` is rewritten atomically with its records only,
+    each on its own line and byte for byte. Also ends a last record that lacks its newline.
+    Only for the folder's one writer: it rewrites the file."""
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a writer killed before its rename
+        stale.unlink()
+    rows = _parse(path)
+    torn = [(number, line) for number, line, record in rows if record is None]
+    if not torn and (not rows or path.read_bytes().endswith(b"\n")):
+        return None
+    side = path.with_name(path.name + ".torn")
+    if torn:
+        with side.open("ab") as fh:
+            fh.write(b"".join(line + b"\n" for _, line in torn))
+            fh.flush()
+            os.fsync(fh.fileno())
+    _replace(path, b"".join(line + b"\n" for _, line, record in rows if record is not None))
+    if not torn:
+        return None
+    lines = ", ".join(str(number) for number, _ in torn)
+    _warn(f"{path}: {len(torn)} line(s) that are not complete records (line {lines}: a torn write from an "
+          f"interrupted run?) moved to {side}; the runs they held count as not done")
+    return side
+
+
 def append_record(path: Path, record: dict[str, Any]) -> None:
+    """Add one record to ``path`` (see :func:`append_records`)."""
+    append_records(path, [record])
+
+
+def append_records(path: Path, records: list[dict[str, Any]]) -> None:
+    """Add records to ``path``, each a complete line, so that a kill cannot tear one.
+
+    The file's bytes and the new lines go to a temporary file beside it, fsynced and renamed
+    over it: a kill at any moment leaves the file as it was or with every new record whole
+    (an append can be cut short mid-line; the file is ~1.5 kB a record, so the copy is
+    cheap). A file not ending in a newline gets one first: every record starts a line."""
+    old = path.read_bytes() if path.exists() else b""
+    if old and not old.endswith(b"\n"):
+        old += b"\n"
+    new = b"".join(json.dumps(r, default=_json_default).encode() + b"\n" for r in records)
+    _replace(path, old + new)
+
+
+def _replace(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file in its folder, fsynced, renamed over it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a") as fh:
-        fh.write(json.dumps(record, default=_json_default) + "\n")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with tmp.open("wb") as fh:
+        fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:  # the rename itself survives a crash only once the folder is synced
+        os.fsync(folder)
+    finally:
+        os.close(folder)
+
+
+def _warn(message: str) -> None:
+    """A warning on stderr (not ``warnings``: a run in this process turns those off)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def _clip(line: bytes, width: int = 60) -> str:
+    text = line.decode(errors="replace")
+    return text if len(text) <= width else text[:width] + "..."
 
 
 def _json_default(value):
@@ -121,10 +209,17 @@ def run_suite(specs: Iterable[RunSpec], out_dir: Path, workers: int, retry_error
               progress: bool = True) -> list[dict[str, Any]]:
     """Run the specs not yet in ``out_dir/runs.jsonl``, ``workers`` at a time; return all records."""
     path = out_dir / "runs.jsonl"
+    set_aside_torn(path)
     done = {r["key"]: r for r in load_records(path) if r.get("status") == "ok" or not retry_errors}
     todo = [s for s in specs if s.key not in done]
     if done:
         print(f"resuming: {len(done)} runs already in {path}, {len(todo)} to go")
+    _run(todo, path, workers, progress)
+    return load_records(path)
+
+
+def _run(todo: list[RunSpec], path: Path, workers: int, progress: bool) -> None:
+    """Run ``todo``, appending each record to ``path`` as it finishes."""
     bar = None
     if progress:
         from tqdm import tqdm
@@ -152,7 +247,6 @@ def run_suite(specs: Iterable[RunSpec], out_dir: Path, workers: int, retry_error
                 _report_progress(bar, record)
     if bar is not None:
         bar.close()
-    return load_records(path)
 
 
 def _report_progress(bar, record: dict[str, Any]) -> None:

@@ -1,0 +1,93 @@
+"""The benchmark harness under faults (issue #18): torn writes, two runners on one folder,
+a folder reused with another budget, a runner killed with its workers running."""
+
+import json
+
+import pytest
+
+from benchmarks import runner
+from benchmarks.algorithms import EvalSchedule
+from benchmarks.runner import RunSpec, append_record, load_records, run_suite
+
+def _specs(seeds=(0, 1), budget=400):
+    schedule = EvalSchedule(every=200, episodes=1, final_episodes=1)
+    return [RunSpec("random", "lqr/dean", seed, budget, schedule) for seed in seeds]
+
+
+def _keys(path):
+    return [json.loads(line)["key"] for line in path.read_text().splitlines()]  # every line must parse
+
+
+def _counting_execute(monkeypatch):
+    """Replace the runner's execute by one that records which keys it ran."""
+    ran, execute = [], runner.execute
+
+    def counted(spec):
+        ran.append(spec.key)
+        return execute(spec)
+
+    monkeypatch.setattr(runner, "execute", counted)
+    return ran
+
+
+# --- 1. torn writes -----------------------------------------------------------------------
+
+
+def test_a_torn_last_record_is_set_aside_and_its_run_done_again_once(tmp_path, monkeypatch, capsys):
+    good, torn = _specs()
+    run_suite([good, torn], tmp_path, workers=1, progress=False)
+    path = tmp_path / "runs.jsonl"
+    first, second = path.read_text().splitlines()
+    fragment = second[: len(second) // 2]
+    path.write_text(first + "\n" + fragment)  # a kill mid-write of the second record
+    capsys.readouterr()
+
+    ran = _counting_execute(monkeypatch)
+    records = run_suite([good, torn], tmp_path, workers=1, progress=False)
+    assert ran == [torn.key]  # the torn run again, the good one not
+    side = tmp_path / "runs.jsonl.torn"
+    assert side.read_text() == fragment + "\n"
+    assert f"moved to {side}" in capsys.readouterr().err
+    assert _keys(path) == [good.key, torn.key] and path.read_text().endswith("\n")
+    assert [r["key"] for r in records] == [good.key, torn.key]
+    run_suite([good, torn], tmp_path, workers=1, progress=False)  # a third start: nothing to do
+    assert ran == [torn.key] and _keys(path) == [good.key, torn.key]
+
+
+def test_a_record_appended_after_a_fragment_starts_a_new_line(tmp_path, capsys):
+    path = tmp_path / "runs.jsonl"
+    path.write_text(json.dumps({"key": "a", "status": "ok"}) + "\n" + '{"key": "b", "sta')
+    append_record(path, {"key": "c", "status": "ok"})
+    assert path.read_text().splitlines()[1:] == ['{"key": "b", "sta', '{"key": "c", "status": "ok"}']
+    assert [r["key"] for r in load_records(path)] == ["a", "c"]  # every reader: the one loader
+    assert f"{path} line 2 is not a complete record" in capsys.readouterr().err
+
+
+def test_a_writer_killed_before_its_rename_leaves_the_file_as_it_was(tmp_path, monkeypatch):
+    path = tmp_path / "runs.jsonl"
+    append_record(path, {"key": "a", "status": "ok"})
+    before = path.read_bytes()
+
+    def killed(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner.os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        append_record(path, {"key": "b", "status": "ok"})
+    monkeypatch.undo()
+    assert path.read_bytes() == before  # the record whole or absent: here absent
+    assert runner.set_aside_torn(path) is None  # nothing torn; and the next writer clears the temporary file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.jsonl"]
+
+
+def test_merge_sets_aside_the_targets_torn_line(tmp_path, capsys):
+    from benchmarks.merge import merge
+
+    into, source = tmp_path / "into", tmp_path / "a"
+    into.mkdir()
+    (into / "runs.jsonl").write_text('{"key": "random|lqr/dean|0|400", "sta')
+    append_record(source / "runs.jsonl", {"key": "random|lqr/dean|1|400", "status": "ok"})
+    assert merge(into, [source]) == (1, 0)
+    assert _keys(into / "runs.jsonl") == ["random|lqr/dean|1|400"]
+    assert (into / "runs.jsonl.torn").read_text() == '{"key": "random|lqr/dean|0|400", "sta\n'
+    assert "runs.jsonl.torn" in capsys.readouterr().err
