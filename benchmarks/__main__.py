@@ -7,8 +7,9 @@
 
 Runs go to ``--out`` (default ``results/<suite>``) as they finish; started again, a
 suite skips the runs already recorded there (a torn last line, from a kill mid-write, is
-moved to ``runs.jsonl.torn`` and its run done again). The report is printed at the end and
-can be rebuilt at any time with ``python -m benchmarks.report --results <out>``.
+moved to ``runs.jsonl.torn`` and its run done again). One runner at a time per folder: a
+second is refused, naming the first's pid. The report is printed at the end and can be
+rebuilt at any time with ``python -m benchmarks.report --results <out>``.
 """
 
 from __future__ import annotations
@@ -31,10 +32,7 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def parse_args(argv=None):
-    from pg_ext.envs import get_task
-
-    from .algorithms import get_runner
+def build_parser() -> argparse.ArgumentParser:
     from .suites import SUITES
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__,
@@ -52,6 +50,15 @@ def parse_args(argv=None):
     parser.add_argument("--list", action="store_true", help="list algorithms, tasks and suites, then exit")
     parser.add_argument("--dry-run", action="store_true",
                         help="print the runs not yet in the results folder (per task and algorithm), then exit")
+    return parser
+
+
+def parse_args(argv=None):
+    from pg_ext.envs import get_task
+
+    from .algorithms import get_runner
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     # unknown ids end here, as a usage error listing the known ones, before any run starts
     for flag, ids, lookup in (("--tasks", args.tasks, get_task), ("--algos", args.algos, get_runner)):
@@ -117,7 +124,7 @@ def main(argv=None) -> None:
 
     from .algorithms import known_algorithms
     from .report import build_report
-    from .runner import run_suite
+    from .runner import ResultsInUse, run_suite
     from .suites import SUITES
 
     args = parse_args(argv)
@@ -148,7 +155,10 @@ def main(argv=None) -> None:
         print(pending_table(specs, out))
         return
     start = time.perf_counter()
-    run_suite(specs, out, args.workers, retry_errors=args.retry_errors)
+    try:
+        run_suite(specs, out, args.workers, retry_errors=args.retry_errors)
+    except ResultsInUse as err:  # another runner there would run every run a second time
+        build_parser().error(f"--out: {err}")
     print(f"\nsuite finished in {time.perf_counter() - start:.0f} s\n")
     print(build_report(out, plots=not args.no_plots))
 

@@ -4,7 +4,8 @@ Each finished run is appended at once to ``<out>/runs.jsonl`` (one JSON object a
 config, versions, seed, curve, wall time, steps/s). A suite started again with the same
 ``--out`` skips the runs already there, so an interrupted suite resumes where it stopped.
 
-Before it adds records, a writer sets aside lines that are not records, a torn write's
+A writer holds ``<out>/.runs.lock`` while it works (:func:`lock_results`), so two runners
+never share a folder; it first sets aside lines that are not records, a torn write's
 fragment, into ``runs.jsonl.torn`` (:func:`set_aside_torn`); every record is added by an
 atomic rewrite (:func:`append_records`). Every reader goes through :func:`load_records`.
 """
@@ -19,11 +20,14 @@ import time
 import traceback
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 from .algorithms import EvalSchedule, get_runner
+
+LOCK_NAME = ".runs.lock"
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,7 @@ def set_aside_torn(path: Path) -> Path | None:
     finished run lost and run again by the next start. The fragments are appended to the side
     file (nothing is deleted), then ``path`` is rewritten atomically with its records only,
     each on its own line and byte for byte. Also ends a last record that lacks its newline.
-    Only for the folder's one writer: it rewrites the file."""
+    Only for a writer holding the folder's lock (:func:`lock_results`): it rewrites the file."""
     for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a writer killed before its rename
         stale.unlink()
     rows = _parse(path)
@@ -195,6 +199,40 @@ def _clip(line: bytes, width: int = 60) -> str:
     return text if len(text) <= width else text[:width] + "..."
 
 
+class ResultsInUse(RuntimeError):
+    """Another process holds the lock of a results folder."""
+
+
+@contextmanager
+def lock_results(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir``'s lock while writing its records; another holder: :class:`ResultsInUse`.
+
+    Two runners on one folder each run every run not yet recorded: twice the work, two records
+    a key. The lock is an flock on ``out_dir/.runs.lock``, taken without waiting; the kernel
+    drops it when its process dies, so a killed runner leaves no stale lock. The holder writes
+    its pid into the file for the message of the one refused; the file stays (deleting it
+    would let a third process lock a new file while a second holds the old one)."""
+    import fcntl
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise ResultsInUse(f"{out_dir} is in use by another process (pid {holder}, holding {path}); "
+                           "wait for it to end, or give this one another folder") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.ftruncate(fd, 0)
+        os.close(fd)  # releases the flock
+
+
 def _json_default(value):
     import numpy as np
 
@@ -207,15 +245,18 @@ def _json_default(value):
 
 def run_suite(specs: Iterable[RunSpec], out_dir: Path, workers: int, retry_errors: bool = False,
               progress: bool = True) -> list[dict[str, Any]]:
-    """Run the specs not yet in ``out_dir/runs.jsonl``, ``workers`` at a time; return all records."""
+    """Run the specs not yet in ``out_dir/runs.jsonl``, ``workers`` at a time; return all records.
+
+    Holds the folder's lock throughout (another runner there: :class:`ResultsInUse`)."""
     path = out_dir / "runs.jsonl"
-    set_aside_torn(path)
-    done = {r["key"]: r for r in load_records(path) if r.get("status") == "ok" or not retry_errors}
-    todo = [s for s in specs if s.key not in done]
-    if done:
-        print(f"resuming: {len(done)} runs already in {path}, {len(todo)} to go")
-    _run(todo, path, workers, progress)
-    return load_records(path)
+    with lock_results(out_dir):
+        set_aside_torn(path)
+        done = {r["key"]: r for r in load_records(path) if r.get("status") == "ok" or not retry_errors}
+        todo = [s for s in specs if s.key not in done]
+        if done:
+            print(f"resuming: {len(done)} runs already in {path}, {len(todo)} to go")
+        _run(todo, path, workers, progress)
+        return load_records(path)
 
 
 def _run(todo: list[RunSpec], path: Path, workers: int, progress: bool) -> None:

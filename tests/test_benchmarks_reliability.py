@@ -2,12 +2,18 @@
 a folder reused with another budget, a runner killed with its workers running."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from benchmarks import runner
 from benchmarks.algorithms import EvalSchedule
 from benchmarks.runner import RunSpec, append_record, load_records, run_suite
+
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def _specs(seeds=(0, 1), budget=400):
     schedule = EvalSchedule(every=200, episodes=1, final_episodes=1)
@@ -91,3 +97,65 @@ def test_merge_sets_aside_the_targets_torn_line(tmp_path, capsys):
     assert _keys(into / "runs.jsonl") == ["random|lqr/dean|1|400"]
     assert (into / "runs.jsonl.torn").read_text() == '{"key": "random|lqr/dean|0|400", "sta\n'
     assert "runs.jsonl.torn" in capsys.readouterr().err
+
+
+# --- 2. one runner per folder -------------------------------------------------------------
+
+HOLD_LOCK = """
+import fcntl, os, sys
+with open(os.path.join(sys.argv[1], ".runs.lock"), "w") as fh:  # as a runner holds it
+    fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    fh.write(f"{os.getpid()}\\n")
+    fh.flush()
+    print("locked", flush=True)
+    sys.stdin.read()
+"""
+
+
+def _hold_lock(folder):
+    """A process that holds ``folder``'s lock (an flock on ``.runs.lock``, its pid inside) until its stdin closes."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(folder)], cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "locked\n"
+    return proc
+
+
+def test_a_second_runner_on_a_folder_is_refused_naming_the_first(tmp_path, capsys):
+    from benchmarks.__main__ import main
+    from benchmarks.merge import merge
+
+    argv = ["--tasks", "lqr/dean", "--algos", "random", "--seeds", "1", "--budget", "400", "--workers", "1",
+            "--no-plots", "--out", str(tmp_path)]
+    holder = _hold_lock(tmp_path)
+    try:
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert f"--out: {tmp_path} is in use by another process (pid {holder.pid}," in err
+        assert not (tmp_path / "runs.jsonl").exists()  # nothing ran
+        from benchmarks.runner import ResultsInUse, lock_results
+
+        append_record(tmp_path / "other" / "runs.jsonl", {"key": "random|lqr/dean|5|400", "status": "ok"})
+        with pytest.raises(ResultsInUse, match=f"pid {holder.pid}"):  # merge writes there too
+            merge(tmp_path, [tmp_path / "other"])
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    main(argv)  # released: this one runs
+    assert len(load_records(tmp_path / "runs.jsonl")) == 1
+    with lock_results(tmp_path):  # and its lock is released when it ends
+        pass
+
+
+def test_a_killed_runners_lock_is_free(tmp_path):
+    from benchmarks.runner import ResultsInUse, lock_results
+
+    holder = _hold_lock(tmp_path)
+    with pytest.raises(ResultsInUse):
+        with lock_results(tmp_path):
+            pass
+    holder.kill()
+    holder.wait(timeout=30)
+    with lock_results(tmp_path):  # the kernel dropped it with its process: no stale lock
+        pass
