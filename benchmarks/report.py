@@ -5,7 +5,9 @@
 
 Per task: final return (IQM over seeds with a 95% stratified-bootstrap CI, from rliable),
 the return at equal env steps (the last evaluation at or before the smallest budget on the
-task), env steps to the task's reward threshold, wall time and env steps per second. Across
+task), env steps to the task's reward threshold, wall time and env steps per second; a row
+is one algorithm at one budget (a folder that holds an algorithm at several budgets on a task,
+reused with another ``--budget``, gets a row for each and a note saying so). Across
 tasks: the IQM of normalised final returns (each at its algorithm's own budget),
 (score - random) / (best - random), where random is the random-action floor and best the
 best mean final return on that task. Ours against the built-ins:
@@ -18,6 +20,7 @@ of the mean across seeds.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -70,13 +73,39 @@ def return_at(curve: list[list[float]], steps: int, slack: float = 0.05) -> floa
 
 
 def group(records: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """task -> algorithm -> successful records (latest per seed)."""
-    out: dict[str, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    """task -> row label -> successful records (latest per seed); a row is one (algorithm, budget).
+
+    A folder reused with another ``--budget`` holds one algorithm at two budgets on a task: one
+    row would average a 3,200-step seed with a 20,000-step one. The label is the algorithm's
+    name, with its budget added where the task has that algorithm at several (:func:`mixed_budgets`)."""
+    out: dict[str, dict[tuple[str, Any], dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
     for rec in records:
         if rec.get("status") == "ok":
-            out[rec["task"]][rec["algorithm"]][rec["seed"]] = rec
-    return {task: {algo: [by_seed[s] for s in sorted(by_seed)] for algo, by_seed in algos.items()}
-            for task, algos in out.items()}
+            out[rec["task"]][(rec["algorithm"], rec.get("budget"))][rec["seed"]] = rec
+    grouped = {}
+    for task, rows in out.items():
+        several = {algo for algo, _ in rows if sum(a == algo for a, _ in rows) > 1}
+        grouped[task] = {row_label(algo, budget, algo in several): [by_seed[s] for s in sorted(by_seed)]
+                         for (algo, budget), by_seed in rows.items()}
+    return grouped
+
+
+def row_label(algorithm: str, budget: int | None, with_budget: bool) -> str:
+    return f"{algorithm} (budget {budget:,})" if with_budget else algorithm
+
+
+def mixed_budgets(records: list[dict[str, Any]]) -> dict[tuple[str, str], list[int]]:
+    """(algorithm, task) -> its budgets, for those with successful runs at several budgets."""
+    budgets: dict[tuple[str, str], set] = defaultdict(set)
+    for rec in records:
+        if rec.get("status") == "ok":
+            budgets[(rec["algorithm"], rec["task"])].add(rec.get("budget"))
+    return {pair: sorted(b) for pair, b in budgets.items() if len(b) > 1}
+
+
+def _algorithm(recs: list[dict[str, Any]]) -> str:
+    """The algorithm of a row's records (a row's label may carry its budget too)."""
+    return recs[0]["algorithm"]
 
 
 def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -139,10 +168,13 @@ def normalised_scores(grouped) -> dict[str, np.ndarray]:
     """algorithm -> (seeds, tasks) normalised final returns, over the tasks every algorithm ran."""
     per_algo: dict[str, dict[str, list[float]]] = defaultdict(dict)
     for task, by_algo in grouped.items():
-        if "random" not in by_algo:
+        # random actions do not learn: their rows at every budget make one floor
+        floor_runs = [r["final_return"] for recs in by_algo.values() if _algorithm(recs) == "random" for r in recs]
+        if not floor_runs:
             continue
-        floor = float(np.mean([r["final_return"] for r in by_algo["random"]]))
-        learned = {a: np.array([r["final_return"] for r in recs]) for a, recs in by_algo.items() if a != "random"}
+        floor = float(np.mean(floor_runs))
+        learned = {a: np.array([r["final_return"] for r in recs]) for a, recs in by_algo.items()
+                   if _algorithm(recs) != "random"}
         if not learned:
             continue
         best = max(float(np.mean(v)) for v in learned.values())
@@ -184,7 +216,7 @@ def _best(by_algo, names, score) -> tuple[str, int, tuple[float, float, float]] 
     """The algorithm of ``names`` with the highest IQM of ``score(record)``: (name, seeds, (IQM, lo, hi)).
 
     Among those with 2+ seeds where any have them: a single seed has no interval to compare."""
-    present = [algo for algo in names if by_algo.get(algo)]
+    present = [label for algo in names for label, recs in by_algo.items() if recs and _algorithm(recs) == algo]
     several = [algo for algo in present if len(by_algo[algo]) > 1]
     if not present:
         return None
@@ -239,7 +271,7 @@ def plot_task(task: str, by_algo: dict[str, list[dict[str, Any]]], path: Path) -
         grid = np.linspace(0, end, 50)
         curves = np.array([np.interp(grid, *np.array(r["curve"], dtype=float).T) for r in recs])
         mean = curves.mean(axis=0)
-        style = {"linestyle": "--", "color": "grey"} if algo == "random" else {}
+        style = {"linestyle": "--", "color": "grey"} if _algorithm(recs) == "random" else {}
         (line,) = ax.plot(grid, mean, label=algo, **style)
         if len(recs) > 1:
             boot = curves[rng.integers(0, len(recs), (500, len(recs)))].mean(axis=1)
@@ -267,10 +299,18 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
     if not records:
         raise FileNotFoundError(f"no run records in {results_dir / 'runs.jsonl'}")
     grouped = group(records)
+    mixed = mixed_budgets(records)
+    for (algo, task), budgets in sorted(mixed.items()):
+        print(f"warning: {results_dir} holds {algo} on {task} at budgets {_budgets(budgets)}: one row per budget",
+              file=sys.stderr)
     machine = next((r["versions"].get("machine") for r in records if r.get("versions")), "unknown")
     parts = [f"Results of {results_dir} ({len(records)} records; machine: {machine})", ""]
     for task in sorted(grouped):
         parts += [task_table(task, grouped[task]), ""]
+        notes = [f"{algo} at budgets {_budgets(budgets)}" for (algo, t), budgets in sorted(mixed.items()) if t == task]
+        if notes:
+            parts += [f"Note: this folder holds {'; '.join(notes)}: one row per budget, none averaged across "
+                      "budgets.", ""]
         if plots:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
@@ -286,6 +326,12 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
     text = "\n".join(parts)
     (results_dir / "report.md").write_text(text + "\n")
     return text
+
+
+def _budgets(budgets: list[int]) -> str:
+    """2,000 and 20,000; 400, 2,000 and 20,000."""
+    text = [f"{b:,}" for b in budgets]
+    return ", ".join(text[:-1]) + " and " + text[-1]
 
 
 README_START = "<!-- results:start (written by python -m benchmarks.report --readme) -->"

@@ -159,3 +159,34 @@ def test_a_killed_runners_lock_is_free(tmp_path):
     holder.wait(timeout=30)
     with lock_results(tmp_path):  # the kernel dropped it with its process: no stale lock
         pass
+
+
+# --- 3. several budgets in one folder -----------------------------------------------------
+
+
+def _record(algo, seed, budget, final, timesteps=None):
+    timesteps = timesteps or budget
+    return {"key": f"{algo}|lqr/dean|{seed}|{budget}", "algorithm": algo, "task": "lqr/dean", "seed": seed,
+            "budget": budget, "status": "ok", "final_return": final, "curve": [[0, -500.0], [timesteps, final]],
+            "timesteps": timesteps, "wall_seconds": 1.0, "steps_per_second": 1000.0}
+
+
+def test_the_report_keeps_budgets_apart_and_says_so(tmp_path, capsys):
+    from benchmarks.report import build_report
+
+    path = tmp_path / "runs.jsonl"
+    for seed in (0, 1):
+        append_record(path, _record("random", seed, 2000, -400.0))
+        append_record(path, _record("sb3/LSRS", seed, 2000, -100.0 - seed, timesteps=3200))
+        append_record(path, _record("sb3/LSRS", seed, 20_000, -20.0 - seed))
+        append_record(path, _record("sb3/PPO", seed, 2000, -300.0 - seed))
+    text = build_report(tmp_path, plots=False)
+    task_section = text.split("### Across")[0]
+    rows = {line.split(" | ")[0][2:]: line for line in task_section.splitlines() if line.startswith("| ")}
+    assert "| 2 | -100.5 [" in rows["sb3/LSRS (budget 2,000)"] and "| 3,200 |" in rows["sb3/LSRS (budget 2,000)"]
+    assert "| 2 | -20.5 [" in rows["sb3/LSRS (budget 20,000)"] and "| 20,000 |" in rows["sb3/LSRS (budget 20,000)"]
+    assert "sb3/LSRS" not in rows and "| 2 |" in rows["sb3/PPO"] and "| 2 |" in rows["random"]  # one budget: as before
+    assert "11,600" not in text  # no row averages the two budgets' env steps
+    note = "Note: this folder holds sb3/LSRS at budgets 2,000 and 20,000: one row per budget"
+    assert note in text and note in (tmp_path / "report.md").read_text()
+    assert f"warning: {tmp_path} holds sb3/LSRS on lqr/dean at budgets 2,000 and 20,000" in capsys.readouterr().err
