@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from .algorithms import EvalSchedule, get_runner
+from .parent_watch import exit_with_parent
 
 LOCK_NAME = ".runs.lock"
 
@@ -259,6 +260,16 @@ def run_suite(specs: Iterable[RunSpec], out_dir: Path, workers: int, retry_error
         return load_records(path)
 
 
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """The runner's pool: spawned workers (no forked torch or MuJoCo state) that end with this
+    process (:func:`~benchmarks.parent_watch.exit_with_parent`; a killed runner's workers
+    used to finish their runs, then wait on a pipe for ever)."""
+    import multiprocessing as mp
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
+
+
 def _run(todo: list[RunSpec], path: Path, workers: int, progress: bool) -> None:
     """Run ``todo``, appending each record to ``path`` as it finishes."""
     bar = None
@@ -272,9 +283,7 @@ def _run(todo: list[RunSpec], path: Path, workers: int, progress: bool) -> None:
             append_record(path, record)
             _report_progress(bar, record)
     else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with worker_pool(workers) as pool:
             futures = {pool.submit(execute, spec): spec for spec in todo}
             for future in as_completed(futures):
                 spec = futures[future]

@@ -2,8 +2,11 @@
 a folder reused with another budget, a runner killed with its workers running."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -190,3 +193,54 @@ def test_the_report_keeps_budgets_apart_and_says_so(tmp_path, capsys):
     note = "Note: this folder holds sb3/LSRS at budgets 2,000 and 20,000: one row per budget"
     assert note in text and note in (tmp_path / "report.md").read_text()
     assert f"warning: {tmp_path} holds sb3/LSRS on lqr/dean at budgets 2,000 and 20,000" in capsys.readouterr().err
+
+
+# --- 4. workers end with their runner -----------------------------------------------------
+
+ORPHAN = """
+import os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing as mp
+from benchmarks.parent_watch import exit_with_parent
+from benchmarks.runner import worker_pool
+
+if sys.argv[1] == "runner":
+    pool = worker_pool(1)
+else:  # the watchdog thread alone, as where prctl is not there
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=exit_with_parent,
+                               initargs=(os.getpid(), 0.2, False))
+print(pool.submit(os.getpid).result(), flush=True)
+pool.submit(time.sleep, 120)  # a long run
+time.sleep(120)
+"""
+
+
+def _alive(pid):
+    """Whether ``pid`` runs (a zombie, ended but not yet reaped by its new parent, does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+@pytest.mark.parametrize("pool", ["runner", "watchdog"])
+def test_pool_workers_end_when_their_runner_is_killed(pool):
+    parent = subprocess.Popen([sys.executable, "-c", ORPHAN, pool], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    try:
+        time.sleep(0.3)  # the long task under way
+        assert _alive(worker)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 5
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(worker), "the pool worker outlived its killed parent"
+    finally:
+        if _alive(worker):
+            os.kill(worker, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
