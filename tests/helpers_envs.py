@@ -56,3 +56,62 @@ class _DieOnceEnv(CountdownEnv):
                 open(self.marker, "w").close()
             os._exit(3)
         return super().step(action)
+
+
+class StuckFactory:
+    """Builds CountdownEnvs whose ``step`` blocks (sleeps for an hour) at step ``stuck_at``."""
+
+    def __init__(self, stuck_at: int = 2):
+        self.stuck_at = stuck_at
+
+    def __call__(self):
+        return _StuckEnv(self.stuck_at)
+
+
+class _StuckEnv(CountdownEnv):
+    def __init__(self, stuck_at: int):
+        super().__init__()
+        self.stuck_at = stuck_at
+
+    def step(self, action):
+        if self.t + 1 == self.stuck_at:
+            import time
+
+            time.sleep(3600)
+        return super().step(action)
+
+
+class RaisingFactory:
+    """An env factory that fails inside the worker."""
+
+    def __call__(self):
+        raise FileNotFoundError("no such model file: /nowhere/robot.xml")
+
+
+class OffsetEnv(gym.Env):
+    """States offset + N(0, std^2) i.i.d. (a far-from-origin state with a tiny spread); 50 steps."""
+
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+    def __init__(self, offset: float, std: float = 1e-3, length: int = 50):
+        self.offset, self.std, self.length = offset, std, length
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.visited: list[np.ndarray] = []
+        self.t = 0
+
+    def _obs(self):
+        obs = self.offset + self.std * self.np_random.standard_normal(2)
+        self.visited.append(obs)
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = self._obs()
+        if self.t >= self.length:
+            self.visited.pop()  # the last observation is never fed to a policy
+        return obs, 0.0, False, self.t >= self.length, {}

@@ -122,10 +122,12 @@ def test_results_do_not_depend_on_the_pool_size():
     np.testing.assert_allclose(ref.returns, ref.episode_returns.mean(axis=1) - 0.5 * 200)
     assert ref.obs_stats.count == ref.timesteps
     for n_envs in (3, 8):
+        # another pool size is another batch shape per matmul: equal up to rounding
         other = _evaluate(n_envs, pop, seeds)
-        np.testing.assert_array_equal(other.episode_returns, ref.episode_returns)
-        np.testing.assert_array_equal(other.obs_stats.mean, ref.obs_stats.mean)
-        np.testing.assert_array_equal(other.obs_stats.var, ref.obs_stats.var)
+        np.testing.assert_array_equal(other.lengths, ref.lengths)
+        np.testing.assert_allclose(other.episode_returns, ref.episode_returns, rtol=1e-6)
+        np.testing.assert_allclose(other.obs_stats.mean, ref.obs_stats.mean, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(other.obs_stats.var, ref.obs_stats.var, rtol=1e-6, atol=1e-9)
 
 
 def test_observation_statistics_are_those_of_the_visited_states():
@@ -148,9 +150,10 @@ def test_worker_processes_give_the_same_results_as_one_process():
                             make_gym_env("classic/Pendulum-v1").action_space)
     with ProcessPoolEvaluator("classic/Pendulum-v1", head, n_workers=2, envs_per_worker=3) as pool:
         got = pool.evaluate(pop, 2, seeds, reward_offset=-0.5)
-        np.testing.assert_array_equal(got.returns, ref.returns)
-        np.testing.assert_array_equal(got.obs_stats.mean, ref.obs_stats.mean)
-        np.testing.assert_array_equal(got.obs_stats.var, ref.obs_stats.var)
+        # workers pool 3 envs, the reference 4: other batch shapes, equal up to rounding
+        np.testing.assert_allclose(got.returns, ref.returns, rtol=1e-6)
+        np.testing.assert_allclose(got.obs_stats.mean, ref.obs_stats.mean, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(got.obs_stats.var, ref.obs_stats.var, rtol=1e-6, atol=1e-9)
         assert got.timesteps == ref.timesteps
 
 

@@ -39,8 +39,9 @@ def test_ray_results_equal_one_process(local_ray):
     ref = InProcessEvaluator([make_gym_env("classic/Pendulum-v1") for _ in range(3)], head).evaluate(pop, 2, seeds)
     with RayEvaluator("classic/Pendulum-v1", head, n_workers=2, envs_per_worker=2) as evaluator:
         got = evaluator.evaluate(pop, 2, seeds)
-    np.testing.assert_array_equal(got.returns, ref.returns)
-    np.testing.assert_array_equal(got.obs_stats.var, ref.obs_stats.var)
+    # actors pool 2 envs, the reference 3: other batch shapes, equal up to rounding
+    np.testing.assert_allclose(got.returns, ref.returns, rtol=1e-6)
+    np.testing.assert_allclose(got.obs_stats.var, ref.obs_stats.var, rtol=1e-6, atol=1e-9)
     assert got.timesteps == ref.timesteps
     assert ray.is_initialized()  # a Ray started by the caller stays up
 

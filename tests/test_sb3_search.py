@@ -145,7 +145,8 @@ def test_runs_on_continuous_and_discrete_tasks(cls, task, policy):
     action, _ = model.predict(obs[0], deterministic=True)  # single
     assert actions.shape == (2, *env.action_space.shape) and action.shape == env.action_space.shape
     assert all(env.action_space.contains(a) for a in actions)
-    np.testing.assert_array_equal(actions[0], action)
+    # a batched and a single forward may take different BLAS kernels: equal to rounding
+    np.testing.assert_allclose(actions[0], action, rtol=1e-6, atol=1e-7)
 
 
 def test_policy_aliases_and_supported_spaces():
@@ -420,7 +421,8 @@ def test_n_workers_two_gives_the_same_search_as_one():
         model = LSRS("LinearPolicy", "lqr/dean", n_workers=n_workers, envs_per_worker=2, seed=4,
                      **SMALL[LSRS]).learn(1200)
         results.append((model.searcher.theta.copy(), model.num_timesteps, model.searcher.iteration))
-    np.testing.assert_array_equal(results[0][0], results[1][0])
+    # the pools differ in size (other batch shapes per step): equal up to rounding
+    np.testing.assert_allclose(results[0][0], results[1][0], rtol=1e-6, atol=1e-9)
     assert results[0][1:] == results[1][1:] == (1200, 3)
 
 

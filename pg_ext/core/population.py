@@ -22,7 +22,14 @@ and merged in job order, so they too do not depend on how the jobs were spread.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -276,6 +283,11 @@ class Population:
     noise_seed: int
     candidates: list[Candidate]
 
+    def is_unperturbed(self, i: int) -> bool:
+        """Whether candidate i is the base vector itself (a diverging base is a fault, not a search outcome)."""
+        cand = self.candidates[i]
+        return cand.noise_index is None or cand.sign == 0.0
+
     def parameters(self, which: Sequence[int] | None = None) -> np.ndarray:
         """theta^i for candidates ``which`` (default all), shape ``(len(which), p)``."""
         which = range(len(self.candidates)) if which is None else which
@@ -301,14 +313,21 @@ class Job:
 
 @dataclass
 class JobResult:
-    """What one episode gave: its return (raw and with the reward offset), length and state sums."""
+    """What one episode gave: its return (raw and with the reward offset), length and state moments.
+
+    ``diverged`` is None for an episode that ran to its end, else the message saying where a
+    non-finite observation, reward or return stopped it: an unstable candidate is an
+    ordinary outcome of search (the searchers rank it worst or drop its pair), and its
+    states, which may be inf, stay out of the observation statistics.
+    """
 
     job: Job
     episode_return: float  # sum of env rewards
     shaped_return: float  # sum of (reward + reward_offset): what the search maximises
     length: int
-    obs_sum: np.ndarray
-    obs_sumsq: np.ndarray
+    obs_mean: np.ndarray  # mean of the episode's states
+    obs_var: np.ndarray  # their (ddof = 0) variance
+    diverged: str | None = None
 
 
 @dataclass
@@ -319,6 +338,10 @@ class PopulationResult:
     (8.5), with the alive-bonus offset); ``episode_returns`` and ``lengths`` are
     (n_candidates, episodes) with the raw env returns; ``obs_stats`` merges the states of
     every job in job order; ``timesteps`` counts every env step taken.
+
+    ``diverged`` (n_candidates,) marks candidates with an episode stopped by a non-finite
+    value; their ``returns`` are NaN and ``divergence`` holds the first message per
+    candidate. The searchers decide what a diverged candidate means for the update.
     """
 
     returns: np.ndarray
@@ -326,6 +349,23 @@ class PopulationResult:
     lengths: np.ndarray
     obs_stats: RunningObservationStats
     timesteps: int
+    diverged: np.ndarray | None = None
+    divergence: dict[int, str] | None = None
+
+    def __post_init__(self) -> None:
+        if self.diverged is None:
+            self.diverged = np.zeros(self.returns.shape[0], dtype=bool)
+        if self.divergence is None:
+            self.divergence = {}
+
+    @property
+    def n_diverged(self) -> int:
+        return int(self.diverged.sum())
+
+    @property
+    def finite_returns(self) -> np.ndarray:
+        """The returns of the candidates that did not diverge."""
+        return self.returns[~self.diverged]
 
 
 class EvaluationError(RuntimeError):
@@ -340,15 +380,21 @@ def make_jobs(n_candidates: int, episodes: int, seeds: np.ndarray) -> list[Job]:
     return [Job(c, e, int(seeds[c, e])) for c in range(n_candidates) for e in range(episodes)]
 
 
-def assemble(results: Sequence[JobResult], n_candidates: int, episodes: int, obs_dim: int) -> PopulationResult:
+def assemble(results: Sequence[JobResult], n_candidates: int, episodes: int, obs_dim: int,
+             population: Population | None = None) -> PopulationResult:
     """Gather job results into a :class:`PopulationResult`; every job must be present exactly once.
 
     A partial population never passes for a full one: a missing or duplicated job raises.
+    Diverged episodes mark their candidate (see :class:`PopulationResult`) and their states
+    are left out of the statistics. Given the ``population``, a divergence that is not a
+    search outcome raises (:func:`check_divergence`).
     """
     shaped = np.full((n_candidates, episodes), np.nan)
     raw = np.full((n_candidates, episodes), np.nan)
     lengths = np.zeros((n_candidates, episodes), dtype=np.int64)
     seen = np.zeros((n_candidates, episodes), dtype=bool)
+    diverged = np.zeros(n_candidates, dtype=bool)
+    divergence: dict[int, str] = {}
     by_job: dict[tuple[int, int], JobResult] = {}
     for res in results:
         key = (res.job.candidate, res.job.episode)
@@ -364,16 +410,71 @@ def assemble(results: Sequence[JobResult], n_candidates: int, episodes: int, obs
     for c in range(n_candidates):
         for e in range(episodes):
             res = by_job[(c, e)]
-            mean, var = _moments(res.obs_sum, res.obs_sumsq, res.length)
-            stats.count, stats.mean, stats.var = merge_moments(stats.count, stats.mean, stats.var, res.length, mean, var)
-    return PopulationResult(shaped.mean(axis=1), raw, lengths, stats, int(lengths.sum()))
+            if res.diverged is not None:
+                diverged[c] = True
+                divergence.setdefault(c, res.diverged)
+                continue
+            stats.count, stats.mean, stats.var = merge_moments(stats.count, stats.mean, stats.var, res.length,
+                                                               res.obs_mean, res.obs_var)
+    returns = shaped.mean(axis=1)
+    returns[diverged] = np.nan
+    result = PopulationResult(returns, raw, lengths, stats, int(lengths.sum()), diverged, divergence)
+    if population is not None:
+        check_divergence(population, result)
+    return result
 
 
-def _moments(obs_sum: np.ndarray, obs_sumsq: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(mean, variance) of one episode's states from their sums."""
-    mean = obs_sum / count
-    var = np.maximum(obs_sumsq / count - mean * mean, 0.0)
-    return mean, var
+def check_divergence(population: Population, result: PopulationResult) -> None:
+    """Raise when a divergence is a fault rather than an outcome of search.
+
+    A perturbed candidate that blows up tells the search where not to go. But a non-finite
+    value for the unperturbed policy (theta itself), or for every candidate at once, leaves
+    nothing to compare against: the env or theta is broken, and that stays an error.
+    """
+    if not result.diverged.any():
+        return
+    for c in np.flatnonzero(result.diverged):
+        if population.is_unperturbed(int(c)):
+            raise EvaluationError(f"{result.divergence[int(c)]}; candidate {int(c)} is the unperturbed policy")
+    if result.diverged.all():
+        first = result.divergence[int(np.flatnonzero(result.diverged)[0])]
+        raise EvaluationError(f"{first}; every candidate of the population diverged, so there is nothing to rank")
+
+
+class StateMoments:
+    """Each pool slot's running sums of its episode's states, shifted by the episode's first state.
+
+    ARS V2 normalises by the mean and std of every state visited. sum(x^2)/n - mean^2
+    cancels catastrophically when |mean| >> std (states at 1e5 with std 1e-3 give var 0);
+    sums of x - x_0 keep the deviations small, so the variance keeps its digits. One
+    subtraction per step for the whole pool.
+    """
+
+    def __init__(self, n: int, obs_dim: int):
+        self.shift = np.zeros((n, obs_dim))
+        self.sum = np.zeros((n, obs_dim))
+        self.sumsq = np.zeros((n, obs_dim))
+
+    def restart(self, i, first_obs: np.ndarray) -> None:
+        """Slot(s) ``i`` begin an episode at ``first_obs``."""
+        self.shift[i] = first_obs
+        self.sum[i] = 0.0
+        self.sumsq[i] = 0.0
+
+    def add(self, rows, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Add the states ``obs`` of slots ``rows``; rows where ``mask`` is False add nothing (even inf)."""
+        dev = obs - self.shift[rows]
+        if mask is not None:
+            dev = np.where(mask[:, None], dev, 0.0)
+        self.sum[rows] += dev
+        self.sumsq[rows] += dev * dev
+
+    def moments(self, i: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, ddof-0 variance) of slot i's episode of ``count`` states."""
+        if count == 0:
+            return self.shift[i].copy(), np.zeros_like(self.shift[i])
+        m = self.sum[i] / count
+        return self.shift[i] + m, np.maximum(self.sumsq[i] / count - m * m, 0.0)
 
 
 # ------------------------------------------------------------------------------------
@@ -435,12 +536,14 @@ def evaluate_jobs(
     ret_raw = [0.0] * n
     steps = [0] * n
     obs_buf = np.zeros((n, obs_dim))
-    obs_sum = np.zeros((n, obs_dim))
-    obs_sumsq = np.zeros((n, obs_dim))
+    moments = StateMoments(n, obs_dim)
     policies = head.pool(n)
-    live: list[int] = []
     finished: list[JobResult] = []
     horizon = max_episode_steps if max_episode_steps is not None else math.inf
+
+    def where(i: int) -> str:
+        job = job_of[i]
+        return f"at step {steps[i]} of candidate {job.candidate} (seed {job.seed})"
 
     def start(i: int) -> bool:
         """Give env i the next job; False when none is left."""
@@ -453,26 +556,34 @@ def evaluate_jobs(
         except Exception as err:  # noqa: BLE001 - re-raised with the job named
             raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
         job_of[i] = job
-        policies.load(i, parameters[job.candidate])
-        obs_buf[i] = obs
         ret_raw[i], steps[i] = 0.0, 0
-        obs_sum[i] = 0.0
-        obs_sumsq[i] = 0.0
+        obs_buf[i] = obs
+        if not np.isfinite(obs_buf[i]).all():  # no policy acted yet: the env's own fault
+            raise EvaluationError(f"{task}: non-finite observation at reset {where(i)}")
+        policies.load(i, parameters[job.candidate])
+        moments.restart(i, obs_buf[i])
         return True
+
+    def finish(i: int, diverged: str | None = None) -> bool:
+        """Record env i's episode (diverged: the message saying where), then start its next job."""
+        if diverged is None and not math.isfinite(ret_raw[i]):
+            diverged = f"{task}: non-finite return {ret_raw[i]} {where(i)}"
+        mean, var = moments.moments(i, steps[i])
+        finished.append(JobResult(job_of[i], ret_raw[i], ret_raw[i] + reward_offset * steps[i], steps[i], mean, var,
+                                  diverged))
+        return start(i)
 
     live = [i for i in range(n) if start(i)]
     while live:
         # slices, not fancy indexing, while the whole pool is busy (the usual case)
         rows = slice(None) if len(live) == n else live
         obs = obs_buf[rows]
-        if not np.isfinite(obs).all():
-            bad = live[int(np.flatnonzero(~np.isfinite(obs).all(axis=1))[0])]
-            job = job_of[bad]
-            raise EvaluationError(
-                f"{task}: non-finite observation at step {steps[bad]} of candidate {job.candidate} (seed {job.seed})"
-            )
-        obs_sum[rows] += obs
-        obs_sumsq[rows] += obs * obs
+        finite = np.isfinite(obs).all(axis=1)
+        if not finite.all():  # the last step blew these candidates up: end their episodes
+            live = [i for k, i in enumerate(live)
+                    if finite[k] or finish(i, f"{task}: non-finite observation {where(i)}")]
+            continue
+        moments.add(rows, obs)
         if normalizer is not None:
             obs = (obs - normalizer.mean) / normalizer.std
         actions = policies.actions(rows, obs)
@@ -486,19 +597,15 @@ def evaluate_jobs(
                     f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
                 ) from err
             if not math.isfinite(reward):
-                job = job_of[i]
-                raise EvaluationError(
-                    f"{task}: non-finite reward {reward} at step {steps[i]} of candidate {job.candidate} (seed {job.seed})"
-                )
+                message = f"{task}: non-finite reward {reward} {where(i)}"
+                steps[i] += 1  # the step was taken: it counts
+                if finish(i, message):
+                    still_live.append(i)
+                continue
             ret_raw[i] += reward
             steps[i] += 1
             if terminated or truncated or steps[i] >= horizon:
-                job = job_of[i]
-                finished.append(
-                    JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * steps[i], steps[i],
-                              obs_sum[i].copy(), obs_sumsq[i].copy())
-                )
-                if start(i):
+                if finish(i):
                     still_live.append(i)
             else:
                 obs_buf[i] = next_obs
@@ -578,12 +685,36 @@ def run_work_item(envs: Sequence[Any], head, item: WorkItem, task: str) -> list[
 
 def pin_one_thread() -> None:
     """One BLAS / torch thread per worker: workers are the parallelism."""
-    import os
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     torch.set_num_threads(1)
+
+
+def exit_with_parent(parent_pid: int, kill_on_parent_thread_exit: bool = True, poll_s: float = 0.5) -> None:
+    """End this (worker) process when the process ``parent_pid`` dies, even mid-episode.
+
+    A worker blocked in a stuck ``env.step`` never reads its pipe again, so it cannot learn
+    of its parent's death from there. Two guards: on Linux, ``prctl(PR_SET_PDEATHSIG,
+    SIGKILL)`` has the kernel kill it (this fires when the parent *thread* that started it
+    ends, so it is only set when that was the parent's main thread); everywhere, a daemon
+    thread polls ``os.getppid()`` and exits once the worker has been re-parented.
+    """
+    if kill_on_parent_thread_exit and sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent_pid:  # the parent died before the guards were up
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 def describe_failure(task: str, item: WorkItem, reason: str) -> EvaluationError:
@@ -594,18 +725,59 @@ def describe_failure(task: str, item: WorkItem, reason: str) -> EvaluationError:
     )
 
 
-def _worker_main(conn, env_factory, n_envs: int, head, task: str) -> None:
-    """A worker process: builds its envs once, then evaluates work items until told to stop."""
+def _space_mismatch(expected, got, bounds: bool) -> str | None:
+    """What differs between two gymnasium spaces that a policy relies on (type, shape, Discrete n, Box bounds)."""
+    if type(expected) is not type(got) or getattr(expected, "shape", None) != getattr(got, "shape", None):
+        return f"{got} instead of {expected}"
+    if getattr(expected, "n", None) != getattr(got, "n", None):
+        return f"{got} instead of {expected}"
+    low, high = getattr(expected, "low", None), getattr(expected, "high", None)
+    if bounds and low is not None and not (np.array_equal(low, got.low) and np.array_equal(high, got.high)):
+        return f"bounds [{got.low}, {got.high}] instead of [{low}, {high}]"
+    return None
+
+
+def check_worker_spaces(task: str, worker: str, expected: tuple | None, got: tuple) -> None:
+    """Refuse a worker env whose observation or action space differs from the algorithm's env, saying which.
+
+    Observations must agree in type and shape (wrappers may change their bounds); actions
+    in their bounds too, since the policy's actions are clipped to them.
+    """
+    if expected is None:
+        return
+    problems = [f"{name} {why}" for name, exp, sp, bounds in zip(("observation_space", "action_space"), expected, got,
+                                                                 (False, True))
+                if (why := _space_mismatch(exp, sp, bounds)) is not None]
+    if problems:
+        raise ValueError(f"{task}: the env built by {worker} does not match the algorithm's env: "
+                         + "; ".join(problems) + " (is the worker env another task?)")
+
+
+def _worker_main(conn, env_factory, n_envs: int, head, task: str, parent_pid: int, main_thread_parent: bool) -> None:
+    """A worker process: builds its envs once, says it is ready, then evaluates work items until told to stop.
+
+    Every failure travels back as text with its traceback, so the parent can say what went
+    wrong inside the worker, not just that it died.
+    """
+    exit_with_parent(parent_pid, kill_on_parent_thread_exit=main_thread_parent)
     pin_one_thread()
-    envs = [env_factory() for _ in range(n_envs)]
+    try:
+        envs = [env_factory() for _ in range(n_envs)]
+        conn.send(("ready", (envs[0].observation_space, envs[0].action_space)))
+    except Exception:  # noqa: BLE001 - sent back to the parent, which raises
+        conn.send(("error", f"building its envs failed:\n{traceback.format_exc()}"))
+        return
     while True:
-        item = conn.recv()
+        try:
+            item = conn.recv()
+        except (EOFError, OSError):  # the parent closed the pipe or died
+            break
         if item is None:
             break
         try:
             conn.send(("ok", run_work_item(envs, head, item, task)))
-        except Exception as err:  # noqa: BLE001 - sent back to the parent, which raises
-            conn.send(("error", f"{type(err).__name__}: {err}"))
+        except Exception:  # noqa: BLE001 - sent back to the parent, which raises
+            conn.send(("error", traceback.format_exc()))
     for env in envs:
         env.close()
 
@@ -615,9 +787,11 @@ class ProcessPoolEvaluator:
 
     Jobs are dealt to workers round-robin by candidate, so each worker rebuilds only its
     candidates' vectors from the shared noise seed. Results are assembled in job order, so
-    the outcome is the same as in one process. A worker that dies or raises stops the
-    evaluation with an :class:`EvaluationError` naming the task, and the candidates and
-    seeds it held; with ``retry=True`` its jobs are run once more on a fresh worker first.
+    the outcome is the same as in one process. A worker that dies, raises or sends nothing
+    within ``timeout`` stops the evaluation with an :class:`EvaluationError` naming the task,
+    the worker, and the candidates and seeds it held (with the worker's traceback when it
+    raised); with ``retry=True`` its jobs are run once more on a fresh worker first. Workers
+    end with their parent, even when it is killed.
 
     :param env_spec: a pg_ext task id, a gymnasium id, or a picklable factory returning an env
     :param head: the batched policy (picklable: a :class:`LinearPolicyHead`, or a
@@ -626,83 +800,158 @@ class ProcessPoolEvaluator:
     :param envs_per_worker: envs each worker steps in one pool
     :param task: a name for error messages (defaults to ``env_spec`` when it is a string)
     :param retry: rerun a failed worker's jobs once on a fresh worker before raising
+    :param timeout: seconds a worker may take for its share of one population before it
+        counts as stuck (then it is killed and replaced). None: adaptive, ``max(60, 10 x``
+        the slowest population so far``)``, and 600 s for the first population
+    :param startup_timeout: seconds a worker may take to build its envs
+    :param spaces: ``(observation_space, action_space)`` of the algorithm's env; a worker
+        whose env has other spaces is refused at start-up, naming what differs
     """
 
+    FIRST_TIMEOUT_S = 600.0
+    MIN_TIMEOUT_S = 60.0
+    TIMEOUT_FACTOR = 10.0
+
     def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
-                 retry: bool = False, start_method: str = "spawn"):
+                 retry: bool = False, start_method: str = "spawn", timeout: float | None = None,
+                 startup_timeout: float = 300.0, spaces: tuple | None = None):
         import multiprocessing as mp
 
-        if n_workers < 1:
-            raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        if isinstance(n_workers, bool) or not isinstance(n_workers, (int, np.integer)) or n_workers < 1:
+            raise ValueError(f"n_workers must be an integer >= 1; got {n_workers!r}")
+        for name, value in (("timeout", timeout), ("startup_timeout", startup_timeout)):
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number of seconds (or None for timeout); got {value!r}")
         self._factory = _env_factory(env_spec)
         self.head = head
-        self.n_workers = n_workers
+        self.n_workers = int(n_workers)
         self.envs_per_worker = envs_per_worker
         self.task = task or (env_spec if isinstance(env_spec, str) else getattr(env_spec, "__name__", "env"))
         self.retry = retry
+        self.timeout = timeout
+        self.startup_timeout = float(startup_timeout)
+        self.spaces = spaces
+        self._slowest: float | None = None
         self._ctx = mp.get_context(start_method)
-        self._workers = [self._spawn() for _ in range(n_workers)]
+        self._workers: list = [self._start() for _ in range(self.n_workers)]
+        try:
+            for w in range(self.n_workers):
+                self._await_ready(w)
+        except BaseException:
+            self.close()
+            raise
 
-    def _spawn(self):
+    # -- worker lifecycle
+
+    def _start(self):
         parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(
-            target=_worker_main, args=(child, self._factory, self.envs_per_worker, self.head, self.task), daemon=True
-        )
+        args = (child, self._factory, self.envs_per_worker, self.head, self.task, os.getpid(),
+                threading.current_thread() is threading.main_thread())
+        proc = self._ctx.Process(target=_worker_main, args=args, daemon=True)
         proc.start()
         child.close()
         return proc, parent
+
+    def _await_ready(self, w: int) -> None:
+        """Wait for worker w's envs; raise with its traceback, or naming the spaces that differ."""
+        proc, conn = self._workers[w]
+        name = f"worker process {w} (pid {proc.pid})"
+        if not conn.poll(self.startup_timeout):
+            raise EvaluationError(f"{self.task}: {name} did not build its envs within {self.startup_timeout:.0f} s")
+        try:
+            status, payload = conn.recv()
+        except (EOFError, OSError):
+            proc.join(timeout=5)
+            raise EvaluationError(f"{self.task}: {name} died while building its envs, exit code {proc.exitcode}") from None
+        if status != "ready":
+            raise EvaluationError(f"{self.task}: {name} {payload}")
+        check_worker_spaces(self.task, name, self.spaces, payload)
+
+    def _replace(self, w: int) -> None:
+        """Stop worker w (whatever it is doing) and start a fresh one in its place."""
+        proc, conn = self._workers[w]
+        if proc.is_alive():
+            proc.kill()
+        proc.join(timeout=5)
+        conn.close()
+        self._workers[w] = self._start()
+        self._await_ready(w)
+
+    # -- evaluation
+
+    def time_limit(self) -> float:
+        """Seconds each worker gets for its share of the next population (see ``timeout``)."""
+        if self.timeout is not None:
+            return float(self.timeout)
+        if self._slowest is None:
+            return self.FIRST_TIMEOUT_S
+        return max(self.MIN_TIMEOUT_S, self.TIMEOUT_FACTOR * self._slowest)
 
     def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
                  reward_offset: float = 0.0, max_episode_steps: int | None = None) -> PopulationResult:
         n_cand = len(population.candidates)
         items = split_jobs(population, make_jobs(n_cand, episodes, seeds), self.n_workers, normalizer, reward_offset,
                            max_episode_steps)
+        busy = [w for w, item in enumerate(items) if item.jobs]
+        began = time.monotonic()
+        for w in busy:
+            self._send(w, items[w])
         results: list[JobResult] = []
-        for w, item in enumerate(items):
-            if item.jobs:
-                self._send(w, item)
-        for w, item in enumerate(items):
-            if item.jobs:
-                results.extend(self._receive(w, item))
-        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
+        pending = list(busy)
+        try:
+            while pending:
+                w = pending[0]
+                results.extend(self._receive(w, items[w], began + self.time_limit()))
+                pending.pop(0)
+        except BaseException:
+            # the others' answers to this population must not be read as the next one's
+            for w in pending[1:]:
+                with contextlib.suppress(Exception):  # a worker that cannot restart reports itself next time
+                    self._replace(w)
+            raise
+        elapsed = time.monotonic() - began
+        self._slowest = elapsed if self._slowest is None else max(self._slowest, elapsed)
+        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results), population)
 
     def _send(self, w: int, item: WorkItem) -> None:
         # a dead worker shows itself in _receive, which names it and its jobs
         with contextlib.suppress(BrokenPipeError, EOFError, OSError):
             self._workers[w][1].send(item)
 
-    def _receive(self, w: int, item: WorkItem, retried: bool = False) -> list[JobResult]:
+    def _receive(self, w: int, item: WorkItem, deadline: float, retried: bool = False) -> list[JobResult]:
         proc, conn = self._workers[w]
+        name = f"worker process {w} (pid {proc.pid})"
         try:
-            status, payload = conn.recv()
+            if conn.poll(max(0.0, deadline - time.monotonic())):
+                status, payload = conn.recv()
+            else:
+                status, payload = "stuck", (f"{name} sent nothing within its time limit of "
+                                            f"{self.time_limit():.0f} s (stuck env?); it was killed")
         except (EOFError, OSError, ConnectionResetError):
-            status, payload = "died", f"worker process {w} (pid {proc.pid}) died, exit code {proc.exitcode}"
+            proc.join(timeout=1)
+            status, payload = "died", f"{name} died, exit code {proc.exitcode}"
         if status == "ok":
             return payload
-        if self.retry and not retried:
+        if status == "error":
+            payload = f"{name} raised:\n{payload}"
+        try:  # a dead, stuck or failed worker must not answer a later population
             self._replace(w)
+        except (EvaluationError, ValueError) as err:
+            raise describe_failure(self.task, item, f"{payload}; a fresh worker failed too: {err}") from None
+        if self.retry and not retried:
             self._send(w, item)
-            return self._receive(w, item, retried=True)
+            return self._receive(w, item, time.monotonic() + self.time_limit(), retried=True)
         raise describe_failure(self.task, item, payload)
-
-    def _replace(self, w: int) -> None:
-        proc, conn = self._workers[w]
-        if proc.is_alive():
-            proc.terminate()
-        proc.join(timeout=5)
-        conn.close()
-        self._workers[w] = self._spawn()
 
     def close(self) -> None:
         for proc, conn in self._workers:
-            try:
+            with contextlib.suppress(BrokenPipeError, OSError):
                 conn.send(None)
-            except (BrokenPipeError, OSError):
-                pass
         for proc, conn in self._workers:
             proc.join(timeout=5)
             if proc.is_alive():
-                proc.terminate()
+                proc.kill()
+                proc.join(timeout=5)
             conn.close()
         self._workers = []
 
@@ -716,7 +965,7 @@ class ProcessPoolEvaluator:
 def population_obs_dim(head, results: Sequence[JobResult]) -> int:
     if isinstance(head, LinearPolicyHead):
         return head.obs_dim
-    return int(results[0].obs_sum.shape[0]) if results else 0
+    return int(results[0].obs_mean.shape[0]) if results else 0
 
 
 class InProcessEvaluator:
@@ -733,7 +982,7 @@ class InProcessEvaluator:
         results = evaluate_jobs(self.envs, self.head, population.parameters(), jobs, normalizer, reward_offset,
                                 self.task, max_episode_steps, on_step)
         obs_dim = int(np.prod(self.envs[0].observation_space.shape))
-        return assemble(results, n_cand, episodes, obs_dim)
+        return assemble(results, n_cand, episodes, obs_dim, population)
 
     def close(self) -> None:
         for env in self.envs:

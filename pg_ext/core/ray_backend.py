@@ -10,6 +10,8 @@ The noise needs no object-store table: directions are counter-based (see
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,7 @@ from .population import (
     Normalizer,
     Population,
     PopulationResult,
+    ProcessPoolEvaluator,
     WorkItem,
     _env_factory,
     assemble,
@@ -64,13 +67,22 @@ class RayEvaluator:
     :param ray_init_kwargs: passed to ``ray.init`` when Ray is not running yet (e.g.
         ``{"num_cpus": 2}`` for a local cluster, ``{"address": "auto"}`` to join one); a Ray
         started here is shut down by :meth:`close`
+    :param timeout: seconds an actor may take for its share of one population before it
+        counts as stuck and is killed; None: adaptive, as for
+        :class:`~pg_ext.core.population.ProcessPoolEvaluator`
+
+    The actors are owned by this driver process: Ray ends them when it ends, killed or not.
     """
 
     def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
-                 retry: bool = False, ray_init_kwargs: dict[str, Any] | None = None):
+                 retry: bool = False, ray_init_kwargs: dict[str, Any] | None = None, timeout: float | None = None):
         ray = _require_ray()
         if n_workers < 1:
             raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"timeout must be a positive number of seconds or None; got {timeout!r}")
+        self.timeout = timeout
+        self._slowest: float | None = None
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             ray.init(**{"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})})
@@ -91,17 +103,33 @@ class RayEvaluator:
         items = split_jobs(population, make_jobs(n_cand, episodes, seeds), self.n_workers, normalizer, reward_offset,
                            max_episode_steps)
         futures = {}
+        began = time.monotonic()
         for w, item in enumerate(items):
             if item.jobs:
                 futures[w] = self._actors[w].evaluate.remote(item)
         results: list[JobResult] = []
         for w, future in futures.items():
-            results.extend(self._collect(ray, w, items[w], future))
-        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results))
+            results.extend(self._collect(ray, w, items[w], future, began + self.time_limit()))
+        elapsed = time.monotonic() - began
+        self._slowest = elapsed if self._slowest is None else max(self._slowest, elapsed)
+        return assemble(results, n_cand, episodes, population_obs_dim(self.head, results), population)
 
-    def _collect(self, ray, w: int, item: WorkItem, future) -> list[JobResult]:
+    def time_limit(self) -> float:
+        """Seconds each actor gets for its share of the next population (see ``timeout``)."""
+        if self.timeout is not None:
+            return float(self.timeout)
+        if self._slowest is None:
+            return ProcessPoolEvaluator.FIRST_TIMEOUT_S
+        return max(ProcessPoolEvaluator.MIN_TIMEOUT_S, ProcessPoolEvaluator.TIMEOUT_FACTOR * self._slowest)
+
+    def _collect(self, ray, w: int, item: WorkItem, future, deadline: float) -> list[JobResult]:
         try:
-            return ray.get(future)
+            return ray.get(future, timeout=max(0.0, deadline - time.monotonic()))
+        except ray.exceptions.GetTimeoutError:
+            reason = f"Ray actor {w} sent nothing within its time limit of {self.time_limit():.0f} s (stuck env?)"
+            ray.kill(self._actors[w], no_restart=True)
+            self._actors[w] = self._spawn()
+            raise describe_failure(self.task, item, reason + "; it was killed") from None
         except ray.exceptions.RayActorError as err:
             detail = str(err).strip().splitlines()
             reason = f"Ray actor {w} died ({type(err).__name__}: {detail[0] if detail else ''})"

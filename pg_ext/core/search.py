@@ -383,8 +383,10 @@ def ars_update_direction(
 
 
 def _check_population(samples, returns) -> tuple[np.ndarray, np.ndarray]:
+    """Samples (n, p) and their returns (n,); a return may be -inf (a diverged sample: it ranks last)."""
     samples = _as_matrix(samples, "samples")
-    returns = _as_vector(returns, "returns", samples.shape[0])
+    returns = np.asarray(returns, dtype=np.float64)
+    _as_vector(np.where(returns == -np.inf, 0.0, returns), "returns", samples.shape[0])  # NaN and +inf are errors
     return samples, returns
 
 
@@ -402,7 +404,7 @@ def cem_improvement_update(samples, returns, mean, return_at_mean: float, std) -
     The sampling std is the chapter's user-chosen sigma; it is returned unchanged.
 
     :param samples: theta^i ~ N(theta^k, sigma^2 I) as rows, shape ``(n, p)``.
-    :param returns: J-hat(theta^i), shape ``(n,)``.
+    :param returns: J-hat(theta^i), shape ``(n,)``; -inf for a diverged sample (it never improves).
     :param mean: theta^k, shape ``(p,)``.
     :param return_at_mean: J-hat(theta^k).
     :param std: sigma, a scalar or shape ``(p,)``.
@@ -440,7 +442,7 @@ def cem_elite_update(
     distribution from collapsing early; schedule Z_t with :func:`extra_noise_schedule`).
 
     :param samples: shape ``(n, p)``.
-    :param returns: shape ``(n,)``.
+    :param returns: shape ``(n,)``; -inf for a diverged sample (it ranks last).
     :param elite_fraction: in (0, 1].
     :param extra_noise: Z_t >= 0, added to the variance (not the std).
     :return: ``(new_mean, new_std)``, both shape ``(p,)``.
