@@ -22,6 +22,8 @@ from torchrl.envs.common import EnvBase
 from torchrl.trainers.algorithms.on_policy import OnPolicyTrainer
 from torchrl.trainers.trainers import DefaultOptimizationStepper, OptimizationStepper
 
+from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
+
 from .objectives import PGLoss, QVACLoss
 
 __all__ = ["PGTrainer", "QVACTrainer", "QVACOptimizationStepper"]
@@ -49,6 +51,12 @@ def _no_gae(kwargs: dict, name: str) -> dict:
     kwargs.pop("gae", None)
     kwargs.pop("replay_buffer", None)
     return kwargs
+
+
+def _clipping(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The gradient-clipping options among a trainer's keyword arguments, for core's checks
+    (a negative ``clip_norm`` would flip the gradient's sign, as SB3's ``max_grad_norm`` would)."""
+    return {name: kwargs[name] for name in ("clip_norm", "clip_grad_norm") if name in kwargs}
 
 
 def _clip(params, clip_grad_norm: bool, clip_norm: float | None) -> float:
@@ -83,6 +91,8 @@ class PGTrainer(OnPolicyTrainer):
 
     def __init__(self, *, collector, total_frames: int, loss_module, optimizer, optim_steps_per_batch: int = 1,
                  **kwargs: Any):
+        validate_pg_hyperparameters(type(self).__name__, total_frames=total_frames,
+                                    optim_steps_per_batch=optim_steps_per_batch, **_clipping(kwargs))
         kwargs = _no_gae(kwargs, type(self).__name__)
         super().__init__(collector=collector, total_frames=total_frames, loss_module=loss_module, optimizer=None,
                          optim_steps_per_batch=optim_steps_per_batch, frame_skip=kwargs.pop("frame_skip", 1), **kwargs)
@@ -126,8 +136,10 @@ class PGTrainer(OnPolicyTrainer):
             **trainer_kwargs: ``OnPolicyTrainer`` options (``logger``, ``progress_bar``,
                 ``clip_norm``, ``seed``, ...). Keys default to the env's.
         """
-        if min(total_frames, frames_per_batch) < 1:
-            raise ValueError("total_frames and frames_per_batch must be positive")
+        # core checks the hyperparameters before anything is built (PGLoss its own, __init__ the trainer's)
+        validate_pg_hyperparameters(cls.__name__, total_frames=total_frames, frames_per_batch=frames_per_batch,
+                                    learning_rate=learning_rate, value_learning_rate=value_learning_rate,
+                                    split_trajs=split_trajs, **_clipping(trainer_kwargs))
         trainer_kwargs = _env_keys(env, dict(trainer_kwargs))
         loss_options = dict(loss_kwargs or {})
         if baseline == "value" or (critic is not None and baseline == "optimal"):
@@ -180,15 +192,13 @@ class QVACOptimizationStepper(OptimizationStepper):
 
     def __init__(self, actor_optimizer: torch.optim.Optimizer, critic_optimizer: torch.optim.Optimizer, *,
                  critic_steps: int = 5, actor_steps: int = 1, minibatch_size: int | None = None):
-        if critic_steps < 0 or actor_steps < 0 or critic_steps + actor_steps == 0:
-            raise ValueError(f"critic_steps and actor_steps must be >= 0, not both 0; got {critic_steps}, {actor_steps}")
-        if minibatch_size is not None and minibatch_size < 1:
-            raise ValueError(f"minibatch_size must be >= 1 or None; got {minibatch_size}")
+        hp = validate_qvac_hyperparameters(type(self).__name__, critic_steps=critic_steps, actor_steps=actor_steps,
+                                           minibatch_size=minibatch_size)
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
-        self.critic_steps = int(critic_steps)
-        self.actor_steps = int(actor_steps)
-        self.minibatch_size = None if minibatch_size is None else int(minibatch_size)
+        self.critic_steps = hp["critic_steps"]
+        self.actor_steps = hp["actor_steps"]
+        self.minibatch_size = hp["minibatch_size"]
 
     @staticmethod
     def _params(optimizer):
@@ -276,6 +286,10 @@ class QVACTrainer(OnPolicyTrainer):
                  minibatch_size: int | None = None, **kwargs: Any):
         if kwargs.get("optimizer") is not None:
             raise ValueError("QVACTrainer takes actor_optimizer and critic_optimizer, not optimizer=")
+        validate_qvac_hyperparameters(type(self).__name__, total_frames=total_frames, critic_steps=critic_steps,
+                                      actor_steps=actor_steps, minibatch_size=minibatch_size,
+                                      optim_steps_per_batch=kwargs.get("optim_steps_per_batch", 1),
+                                      **_clipping(kwargs))
         kwargs.pop("optimizer", None)
         kwargs = _no_gae(kwargs, type(self).__name__)
         super().__init__(collector=collector, total_frames=total_frames, loss_module=loss_module, optimizer=None,
@@ -317,8 +331,12 @@ class QVACTrainer(OnPolicyTrainer):
             **trainer_kwargs: ``OnPolicyTrainer`` options (``logger``, ``progress_bar``,
                 ``clip_norm``, ``seed``, ...). Keys default to the env's.
         """
-        if min(total_frames, frames_per_batch) < 1:
-            raise ValueError("total_frames and frames_per_batch must be positive")
+        # core checks the hyperparameters before anything is built (QVACLoss its own, __init__ the trainer's)
+        validate_qvac_hyperparameters(cls.__name__, total_frames=total_frames, frames_per_batch=frames_per_batch,
+                                      actor_learning_rate=actor_learning_rate,
+                                      critic_learning_rate=critic_learning_rate, critic_steps=critic_steps,
+                                      actor_steps=actor_steps, minibatch_size=minibatch_size,
+                                      **_clipping(trainer_kwargs))
         spec = env.full_action_spec[env.action_key]
         if getattr(spec, "domain", "continuous") != "continuous":
             raise ValueError(f"QVAC needs a continuous action space (q is a function of [x; u], 8.5); the env's "
