@@ -510,8 +510,8 @@ def test_qvac_surrogate_options_are_saved_and_logged(tmp_path):
 @pytest.mark.parametrize("kwargs, message", [
     (dict(critic_target="mc"), "unknown critic_target 'mc'"),
     (dict(gae_lambda=1.5), "gae_lambda must be in"),
-    (dict(n_actor_epochs=0), "n_actor_epochs and actor_batch_size must be >= 1"),
-    (dict(actor_batch_size=0), "n_actor_epochs and actor_batch_size must be >= 1"),
+    (dict(n_actor_epochs=0), "n_actor_epochs must be >= 1; got 0"),
+    (dict(actor_batch_size=0), "actor_batch_size must be >= 1 or None; got 0"),
     (dict(clip_range=0.0), "clip_range must be > 0"),
 ])
 def test_qvac_names_bad_surrogate_options(kwargs, message):

@@ -1,16 +1,38 @@
-"""Attaching an env to a pg_ext SB3 algorithm: the part all four classes share.
+"""What the four pg_ext SB3 algorithms share around SB3: attaching an env, their SB3-side options, saved files.
 
 SB3's ``BaseAlgorithm.__init__`` asserts finite Box bounds, and ``lqr/dean``'s controls
 are unbounded, so the classes attach their env here instead: the same wrapping
 (``maybe_make_env``, ``_wrap_env`` with a Monitor) and the same space checks, and a
-string may also be a pg_ext task id (``"lqr/dean"``).
+string may also be a pg_ext task id (``"lqr/dean"``), wherever an env is taken: the
+constructor, ``set_env`` and ``load`` (:func:`as_env`).
+
+:func:`check_options` checks the options of the SB3 side (workers, logging window,
+seed); the methods' hyperparameters are checked in core (:mod:`pg_ext.core.validation`,
+the search configs of :mod:`pg_ext.core.searchers`).
+
+Saved files name the algorithm that saved them (:data:`SAVED_BY`, written by ``save``);
+:func:`check_saved_algorithm` makes ``load`` refuse another algorithm's file with a
+``ValueError`` naming both, instead of failing on a missing key. Files saved before the
+name was written are recognised by what they hold.
 """
 
 from __future__ import annotations
 
+import io
+import json
+import pathlib
+import zipfile
+from typing import Any
+
 import gymnasium as gym
 from gymnasium import spaces
+from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
+from pg_ext.core.validation import Rule, validate_hyperparameters
+
+# the attribute a pg_ext SB3 algorithm stores in its saved data: {"algorithm": "LSRS", "class": "pg_ext.sb3.lsrs.LSRS"}
+SAVED_BY = "_pg_ext_saved_by"
 
 
 def env_from_id(env_id: str) -> gym.Env:
@@ -20,6 +42,27 @@ def env_from_id(env_id: str) -> gym.Env:
     if env_id in TASKS:
         return make_gym_env(env_id)
     return gym.make(env_id)
+
+
+def as_env(env):
+    """``env``, or the env it names if it is a string (a pg_ext task id or a gymnasium id); None stays None."""
+    return env_from_id(env) if isinstance(env, str) else env
+
+
+_OPTIONS = {
+    "n_workers": Rule("int", low=0),
+    "envs_per_worker": Rule("int", low=1),
+    "zero_policy": Rule("bool"),
+    "stats_window_size": Rule("int", low=1),
+    "seed": Rule("int", low=0, high=2**32 - 1, optional=True),
+    "verbose": Rule("int", low=0),
+}
+
+
+def check_options(owner: str, **values: Any) -> dict[str, Any]:
+    """Check the SB3-side options of a pg_ext algorithm (``n_workers``, ``envs_per_worker``,
+    ``zero_policy``, ``stats_window_size``, ``seed``, ``verbose``): ``ValueError`` naming the bad one."""
+    return validate_hyperparameters(owner, _OPTIONS, values)
 
 
 def check_spaces(owner: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -46,3 +89,87 @@ def attach_env(algorithm, env) -> VecEnv:
     algorithm.env = env
     algorithm._vec_normalize_env = unwrap_vec_normalize(env)
     return env
+
+
+# ------------------------------------------------------------------------------ saved files
+
+
+def saved_by(algorithm) -> dict[str, str]:
+    """What :data:`SAVED_BY` holds for ``algorithm``: its pg_ext algorithm name and its class."""
+    cls = type(algorithm)
+    return {"algorithm": algorithm_name(cls), "class": f"{cls.__module__}.{cls.__qualname__}"}
+
+
+def algorithm_name(cls) -> str:
+    """The pg_ext algorithm ``cls`` is (``"CEM"``, ``"LSRS"``, ``"PG"``, ``"QVAC"``; a subclass keeps its base's)."""
+    return getattr(cls, "_algorithm_name", cls.__name__)
+
+
+def _read_data(path) -> dict[str, Any] | None:
+    """The JSON ``data`` entry of a saved model, undeserialised; None if the file has none or is no zip
+    (SB3's own load then reports it). A file object is read and put back where it was."""
+    if isinstance(path, io.IOBase) or hasattr(path, "read"):
+        position = path.tell()
+        try:
+            with zipfile.ZipFile(path) as archive:
+                return json.loads(archive.read("data").decode()) if "data" in archive.namelist() else None
+        except zipfile.BadZipFile:
+            return None
+        finally:
+            path.seek(position)
+    try:
+        file = open_path(path, "r", verbose=0, suffix="zip")
+    except (OSError, ValueError):
+        return None  # SB3's load raises its own error
+    try:
+        with zipfile.ZipFile(file) as archive:
+            return json.loads(archive.read("data").decode()) if "data" in archive.namelist() else None
+    except zipfile.BadZipFile:
+        return None
+    finally:
+        file.close()
+
+
+def _recognise(data: dict[str, Any], custom_objects: dict[str, Any] | None) -> str | None:
+    """The pg_ext algorithm a file without :data:`SAVED_BY` was saved by, from what it holds; None if unknown."""
+    if "_search_state" in data:
+        try:
+            state = json_to_data(json.dumps({"_search_state": data["_search_state"]}), custom_objects)["_search_state"]
+        except Exception:  # noqa: BLE001 - an unreadable state: let SB3's load report it
+            return None
+        if isinstance(state, dict):
+            if "theta" in state:
+                return "LSRS"
+            if "mean" in state and "std" in state:
+                return "CEM"
+        return None
+    if "critic_target" in data or "consistency_coef" in data:
+        return "QVAC"
+    if "baseline" in data and "returns" in data:
+        return "PG"
+    return None
+
+
+def check_saved_algorithm(cls, path, custom_objects: dict[str, Any] | None = None) -> None:
+    """Raise ``ValueError`` if the model saved at ``path`` was saved by another pg_ext algorithm than ``cls``'s.
+
+    The algorithm is read from :data:`SAVED_BY`, or recognised from the saved attributes
+    (LSRS's theta, CEM's mean and std, QVAC's and PG's own options); a file of none of
+    the four is left to SB3's load.
+    """
+    data = _read_data(path)
+    if not data:
+        return
+    saved = data.get(SAVED_BY)
+    if isinstance(saved, dict) and isinstance(saved.get("algorithm"), str):
+        algorithm, saver = saved["algorithm"], saved.get("class", saved["algorithm"])
+    else:
+        algorithm = _recognise(data, custom_objects)
+        saver = algorithm
+    expected = algorithm_name(cls)
+    if algorithm is None or algorithm == expected:
+        return
+    raise ValueError(
+        f"{cls.__name__}.load: {path} was saved by {saver} (a pg_ext {algorithm} model), not by {expected}; "
+        f"load it with {algorithm}.load"
+    )

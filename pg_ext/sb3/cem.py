@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, TypeVar
+import dataclasses
+from typing import Any, Callable, ClassVar, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -13,6 +14,7 @@ from pg_ext.core.population import PopulationResult
 from pg_ext.core.search import extra_noise_schedule
 from pg_ext.core.searchers import CEMConfig, CEMSearcher
 
+from ._env import check_options
 from ._population_glue import PopulationAlgorithm
 from .policies import SearchPolicy
 
@@ -77,6 +79,8 @@ class CEM(PopulationAlgorithm):
     :param _init_setup_model: whether to build the policy and searcher now
     """
 
+    _algorithm_name: ClassVar[str] = "CEM"  # what save() records and load() checks
+
     def __init__(
         self,
         policy: str | type[SearchPolicy],
@@ -104,37 +108,32 @@ class CEM(PopulationAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
+        # invalid hyperparameters fail here, before any env is built: core's CEMConfig checks each,
+        # _env.check_options the SB3 side's
+        check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
+                      zero_policy=zero_policy, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
+        config = self._config(locals())
         super().__init__(
-            policy, env, learning_rate=0.0, episodes_per_candidate=episodes_per_candidate,
-            normalize_observations=normalize_observations, reward_offset=reward_offset, n_workers=n_workers,
-            envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation, zero_policy=zero_policy,
-            policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
-            seed=seed, verbose=verbose, device=device,
+            policy, env, learning_rate=0.0, episodes_per_candidate=config.episodes_per_candidate,
+            normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
+            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation,
+            zero_policy=zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
         )
-        self.population_size = population_size
-        self.elite = elite
-        self.init_std = init_std
-        self.extra_noise = extra_noise
-        self.extra_noise_decay = extra_noise_decay
-        self.extra_noise_schedule = extra_noise_schedule
-        self.common_random_numbers = common_random_numbers
-        extra_noise_schedule_fn(0, self._config())  # invalid hyperparameters fail here, not at the first learn()
+        self.population_size = config.population_size
+        self.elite = config.elite
+        self.init_std = config.init_std
+        self.extra_noise = config.extra_noise
+        self.extra_noise_decay = config.extra_noise_decay
+        self.extra_noise_schedule = config.extra_noise_schedule
+        self.common_random_numbers = config.common_random_numbers
         if _init_setup_model:
             self._setup_model()
 
-    def _config(self) -> CEMConfig:
-        return CEMConfig(
-            population_size=self.population_size,
-            init_std=self.init_std,
-            elite=self.elite,
-            extra_noise=self.extra_noise,
-            extra_noise_decay=self.extra_noise_decay,
-            extra_noise_schedule=self.extra_noise_schedule,
-            normalize_observations=self.normalize_observations,
-            common_random_numbers=self.common_random_numbers,
-            episodes_per_candidate=self.episodes_per_candidate,
-            reward_offset=self.reward_offset,
-        )
+    def _config(self, values: dict[str, Any] | None = None) -> CEMConfig:
+        """The core config of the hyperparameters in ``values`` (default: this model's attributes)."""
+        values = vars(self) if values is None else values
+        return CEMConfig(**{f.name: values[f.name] for f in dataclasses.fields(CEMConfig)})
 
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> CEMSearcher:
         return CEMSearcher(theta, obs_dim, self._config(), seed=seed)

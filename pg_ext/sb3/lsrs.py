@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, TypeVar
+import dataclasses
+from typing import Any, Callable, ClassVar, TypeVar
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import FloatSchedule
 
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
 
+from ._env import check_options
 from ._population_glue import PopulationAlgorithm
 from .policies import SearchPolicy
 
@@ -82,6 +83,8 @@ class LSRS(PopulationAlgorithm):
     :param _init_setup_model: whether to build the policy and searcher now
     """
 
+    _algorithm_name: ClassVar[str] = "LSRS"  # what save() records and load() checks
+
     def __init__(
         self,
         policy: str | type[SearchPolicy],
@@ -111,41 +114,41 @@ class LSRS(PopulationAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
+        # invalid hyperparameters fail here, before any env is built: core's LSRSConfig checks each
+        # (a schedule at its start value), _env.check_options the SB3 side's
+        check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
+                      zero_policy=zero_policy, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
+        config = self._config(1.0, locals())
+        noise_std = noise_std if callable(noise_std) else config.noise_std
+        step_size = step_size if callable(step_size) else config.step_size
         super().__init__(
-            policy, env, learning_rate=step_size, episodes_per_candidate=episodes_per_candidate,
-            normalize_observations=normalize_observations, reward_offset=reward_offset, n_workers=n_workers,
-            envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation, zero_policy=zero_policy,
-            policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
-            seed=seed, verbose=verbose, device=device,
+            policy, env, learning_rate=step_size, episodes_per_candidate=config.episodes_per_candidate,
+            normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
+            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation,
+            zero_policy=zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
         )
-        self.n_directions = n_directions
-        self.n_top = n_top
+        self.n_directions = config.n_directions
+        self.n_top = config.n_top
         self.noise_std = noise_std
         self.step_size = step_size
-        self.antithetic = antithetic
-        self.directions = directions
-        self.update = update
-        self.scale_by_return_std = scale_by_return_std
-        self.common_random_numbers = common_random_numbers
-        self._config(1.0)  # invalid hyperparameters fail here, not at the first learn()
+        self.antithetic = config.antithetic
+        self.directions = config.directions
+        self.update = config.update
+        self.scale_by_return_std = config.scale_by_return_std
+        self.common_random_numbers = config.common_random_numbers
         if _init_setup_model:
             self._setup_model()
 
-    def _config(self, progress_remaining: float) -> LSRSConfig:
-        return LSRSConfig(
-            n_directions=self.n_directions,
-            noise_std=FloatSchedule(self.noise_std)(progress_remaining),
-            step_size=FloatSchedule(self.step_size)(progress_remaining),
-            n_top=self.n_top,
-            antithetic=self.antithetic,
-            directions=self.directions,
-            update=self.update,
-            scale_by_return_std=self.scale_by_return_std,
-            normalize_observations=self.normalize_observations,
-            common_random_numbers=self.common_random_numbers,
-            episodes_per_candidate=self.episodes_per_candidate,
-            reward_offset=self.reward_offset,
-        )
+    def _config(self, progress_remaining: float, values: dict[str, Any] | None = None) -> LSRSConfig:
+        """The core config of the hyperparameters in ``values`` (default: this model's attributes),
+        the schedules ``noise_std`` and ``step_size`` evaluated at ``progress_remaining``."""
+        values = vars(self) if values is None else values
+        fields = {f.name: values[f.name] for f in dataclasses.fields(LSRSConfig)}
+        for name in ("noise_std", "step_size"):
+            if callable(fields[name]):
+                fields[name] = fields[name](progress_remaining)
+        return LSRSConfig(**fields)
 
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> LSRSSearcher:
         return LSRSSearcher(theta, obs_dim, self._config(1.0), seed=seed)

@@ -59,10 +59,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import get_device, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
-from pg_ext.core.critics import CRITIC_KINDS, batch_next_actions, make_v_critic, v_td_loss
+from pg_ext.core.critics import batch_next_actions, make_v_critic, v_td_loss
 from pg_ext.core.score import (
-    BASELINE_ESTIMATES,
-    BASELINES,
     ParamLayout,
     PolicyGradient,
     TrajectoryBatch,
@@ -71,16 +69,16 @@ from pg_ext.core.score import (
     policy_parameters,
     set_ascent_grad,
 )
+from pg_ext.core.validation import PG_RETURNS, validate_pg_hyperparameters
 
-
-from ._env import attach_env, check_spaces
+from ._env import SAVED_BY, as_env, attach_env, check_options, check_saved_algorithm, check_spaces, saved_by
 from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 
 __all__ = ["PG", "EpisodicOnPolicyAlgorithm", "EpisodeBuffer", "Segment", "TorchRNG"]
 
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
 
-RETURNS = ("reward_to_go", "trajectory")
+RETURNS = PG_RETURNS  # core's list (pg_ext.core.validation)
 
 # an episode in progress that has not ended this many VecEnv steps after the cut-off is
 # taken to have no time limit
@@ -257,6 +255,9 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         "MlpPolicy": MlpActorPolicy,
         "LinearPolicy": LinearActorPolicy,
     }
+    _algorithm_name: ClassVar[str] = "PG"  # what save() records and load() checks
+    # core's checks of the hyperparameters (pg_ext.core.validation); QVAC has its own table
+    _validate: ClassVar = staticmethod(validate_pg_hyperparameters)
 
     def __init__(
         self,
@@ -276,6 +277,12 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
     ):
+        # invalid hyperparameters fail here, before any env is built: core checks them
+        owner = type(self).__name__
+        hp = self._validate(owner, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
+                            max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs,
+                            critic_batch_size=critic_batch_size)
+        check_options(owner, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
         # The env is attached below, not by BaseAlgorithm, which asserts finite Box bounds:
         # lqr/dean's controls are unbounded (a Gaussian policy needs no bounds; clipping to
         # infinite bounds leaves the action as it is), and the space check must name the
@@ -283,13 +290,13 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         super().__init__(
             policy,
             None,  # type: ignore[arg-type]
-            learning_rate=learning_rate,
-            n_steps=n_steps,
-            gamma=gamma,
+            learning_rate=hp["learning_rate"],
+            n_steps=hp["n_steps"],
+            gamma=hp["gamma"],
             gae_lambda=1.0,
-            ent_coef=ent_coef,
+            ent_coef=hp["ent_coef"],
             vf_coef=0.0,
-            max_grad_norm=max_grad_norm,  # type: ignore[arg-type]
+            max_grad_norm=hp["max_grad_norm"],  # type: ignore[arg-type]
             use_sde=False,
             sde_sample_freq=-1,
             stats_window_size=stats_window_size,
@@ -302,13 +309,8 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
         )
         if env is not None:
             self._attach_env(env)
-        if int(n_steps) < 1:
-            raise ValueError(f"n_steps must be >= 1; got {n_steps}")
-        if int(n_critic_epochs) < 0 or int(critic_batch_size) < 1:
-            raise ValueError(f"n_critic_epochs must be >= 0 and critic_batch_size >= 1; "
-                             f"got {n_critic_epochs} and {critic_batch_size}")
-        self.n_critic_epochs = int(n_critic_epochs)
-        self.critic_batch_size = int(critic_batch_size)
+        self.n_critic_epochs = hp["n_critic_epochs"]
+        self.critic_batch_size = hp["critic_batch_size"]
         self._n_updates = 0
         # whole-episode rollouts with a reset per update (see the module docstring);
         # False: fixed n_steps rollouts that carry episodes over, for transition-based updates
@@ -319,6 +321,34 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
     def _attach_env(self, env: GymEnv | str) -> None:
         """What ``BaseAlgorithm.__init__`` does with an env, less its finite-bounds assertion."""
         attach_env(self, env)
+
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
+        env = self._wrap_env(as_env(env), self.verbose)
+        check_spaces(type(self).__name__, env.observation_space, env.action_space)
+        super().set_env(env, force_reset=force_reset)
+
+    @classmethod
+    def load(cls, path, env: GymEnv | str | None = None, device: th.device | str = "auto", custom_objects=None,
+             print_system_info: bool = False, force_reset: bool = True, **kwargs):
+        """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``.
+
+        A file saved by another pg_ext algorithm (a QVAC file given to ``PG.load``, an LSRS
+        file) raises ``ValueError`` naming the algorithm that saved it.
+        """
+        check_saved_algorithm(cls, path, custom_objects)
+        model = super().load(path, env=as_env(env), device=device, custom_objects=custom_objects,
+                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        model.__dict__.pop(SAVED_BY, None)
+        return model
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, with the name of the algorithm, which ``load`` checks."""
+        setattr(self, SAVED_BY, saved_by(self))
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self.__dict__.pop(SAVED_BY, None)
 
     def _setup_model(self) -> None:
         check_spaces(type(self).__name__, self.observation_space, self.action_space)
@@ -660,16 +690,11 @@ class PG(EpisodicOnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if baseline not in BASELINES:
-            raise ValueError(f"PG: unknown baseline {baseline!r}; known: {BASELINES}")
-        if returns not in RETURNS:
-            raise ValueError(f"PG: unknown returns {returns!r}; known: {RETURNS}")
+        hp = self._validate(type(self).__name__, baseline=baseline, returns=returns,
+                            baseline_estimate=baseline_estimate, state_discount=state_discount, critic=critic,
+                            critic_learning_rate=critic_learning_rate)
         if baseline == "value" and returns != "reward_to_go":
             raise ValueError("PG: baseline='value' subtracts v(x_k) from the reward-to-go; use returns='reward_to_go'")
-        if baseline_estimate not in BASELINE_ESTIMATES[:2]:
-            raise ValueError(f"PG: unknown baseline_estimate {baseline_estimate!r}; known: {BASELINE_ESTIMATES[:2]}")
-        if critic not in CRITIC_KINDS:
-            raise ValueError(f"PG: unknown critic {critic!r}; known: {CRITIC_KINDS}")
         super().__init__(
             policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
             max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs, critic_batch_size=critic_batch_size,
@@ -679,9 +704,9 @@ class PG(EpisodicOnPolicyAlgorithm):
         self.baseline = baseline
         self.returns = returns
         self.baseline_estimate = baseline_estimate
-        self.state_discount = state_discount
+        self.state_discount = hp["state_discount"]
         self.critic = critic
-        self.critic_learning_rate = critic_learning_rate
+        self.critic_learning_rate = hp["critic_learning_rate"]
         self.critic_kwargs = dict(critic_kwargs or {})
         if _init_setup_model:
             self._setup_model()

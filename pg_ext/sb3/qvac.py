@@ -2,23 +2,24 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from pg_ext.core.critics import CRITIC_KINDS, advantage, advantage_moments, clipped_surrogate_loss, \
+from pg_ext.core.critics import advantage, advantage_moments, clipped_surrogate_loss, \
     consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, v_target_loss, v_td_loss
 from pg_ext.core.returns import lambda_returns
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
+from pg_ext.core.validation import QVAC_CRITIC_TARGETS, QVAC_ROLLOUTS, validate_qvac_hyperparameters
 
 from .ac_policies import ActorPolicy
 from .pg import EpisodicOnPolicyAlgorithm
 
 __all__ = ["QVAC"]
 
-ROLLOUTS = ("episodes", "steps")
-CRITIC_TARGETS = ("td", "lambda")
+ROLLOUTS = QVAC_ROLLOUTS  # core's lists (pg_ext.core.validation)
+CRITIC_TARGETS = QVAC_CRITIC_TARGETS
 
 
 class QVAC(EpisodicOnPolicyAlgorithm):
@@ -110,6 +111,9 @@ class QVAC(EpisodicOnPolicyAlgorithm):
     :param _init_setup_model: build the networks at construction
     """
 
+    _algorithm_name: ClassVar[str] = "QVAC"  # what save() records and load() checks
+    _validate: ClassVar = staticmethod(validate_qvac_hyperparameters)
+
     def __init__(
         self,
         policy: str | type[ActorPolicy],
@@ -141,22 +145,11 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if rollout not in ROLLOUTS:
-            raise ValueError(f"QVAC: unknown rollout {rollout!r}; known: {ROLLOUTS}")
-        if critic not in CRITIC_KINDS:
-            raise ValueError(f"QVAC: unknown critic {critic!r}; known: {CRITIC_KINDS}")
-        if critic_target not in CRITIC_TARGETS:
-            raise ValueError(f"QVAC: unknown critic_target {critic_target!r}; known: {CRITIC_TARGETS}")
-        if not 0.0 <= gae_lambda <= 1.0:
-            raise ValueError(f"QVAC: gae_lambda must be in [0, 1]; got {gae_lambda}")
-        if int(n_actor_epochs) < 1 or (actor_batch_size is not None and int(actor_batch_size) < 1):
-            raise ValueError(f"QVAC: n_actor_epochs and actor_batch_size must be >= 1; got {n_actor_epochs} and "
-                             f"{actor_batch_size}")
-        if clip_range is not None and not clip_range > 0:
-            raise ValueError(f"QVAC: clip_range must be > 0 or None; got {clip_range}")
-        if consistency_coef < 0 or int(n_consistency_samples) < 1:
-            raise ValueError(f"QVAC: consistency_coef must be >= 0 and n_consistency_samples >= 1; got "
-                             f"{consistency_coef} and {n_consistency_samples}")
+        hp = self._validate(type(self).__name__, rollout=rollout, critic=critic,
+                            critic_learning_rate=critic_learning_rate, normalize_advantage=normalize_advantage,
+                            critic_target=critic_target, gae_lambda=gae_lambda, n_actor_epochs=n_actor_epochs,
+                            actor_batch_size=actor_batch_size, clip_range=clip_range,
+                            consistency_coef=consistency_coef, n_consistency_samples=n_consistency_samples)
         super().__init__(
             policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
             max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs, critic_batch_size=critic_batch_size,
@@ -166,15 +159,15 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         self.rollout = rollout
         self.whole_episodes = rollout == "episodes"
         self.critic = critic
-        self.critic_learning_rate = critic_learning_rate
-        self.normalize_advantage = bool(normalize_advantage)
+        self.critic_learning_rate = hp["critic_learning_rate"]
+        self.normalize_advantage = hp["normalize_advantage"]
         self.critic_target = critic_target
-        self.gae_lambda = float(gae_lambda)
-        self.n_actor_epochs = int(n_actor_epochs)
-        self.actor_batch_size = None if actor_batch_size is None else int(actor_batch_size)
-        self.clip_range = None if clip_range is None else float(clip_range)
-        self.consistency_coef = float(consistency_coef)
-        self.n_consistency_samples = int(n_consistency_samples)
+        self.gae_lambda = hp["gae_lambda"]
+        self.n_actor_epochs = hp["n_actor_epochs"]
+        self.actor_batch_size = hp["actor_batch_size"]
+        self.clip_range = hp["clip_range"]
+        self.consistency_coef = hp["consistency_coef"]
+        self.n_consistency_samples = hp["n_consistency_samples"]
         self.critic_kwargs = dict(critic_kwargs or {})
         if _init_setup_model:
             self._setup_model()
