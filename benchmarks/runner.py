@@ -25,8 +25,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+from pg_ext.core.population import exit_with_parent
+
 from .algorithms import EvalSchedule, get_runner
-from .parent_watch import exit_with_parent
 
 LOCK_NAME = ".runs.lock"
 
@@ -261,9 +262,13 @@ def run_suite(specs: Iterable[RunSpec], out_dir: Path, workers: int, retry_error
 
 
 def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """The runner's pool: spawned workers (no forked torch or MuJoCo state) that end with this
-    process (:func:`~benchmarks.parent_watch.exit_with_parent`; a killed runner's workers
-    used to finish their runs, then wait on a pipe for ever)."""
+    """The runner's pool: spawned workers (no forked torch or MuJoCo state) that end with this process.
+
+    A killed runner's workers used to finish their runs, then block for ever on the call
+    queue's pipe (each holds that pipe's write end itself, so it never reads an end of file).
+    Core's :func:`~pg_ext.core.population.exit_with_parent`, their initializer, ends them:
+    PR_SET_PDEATHSIG on Linux (the pool is fed from the thread that runs the suite) and a
+    thread polling the parent pid everywhere."""
     import multiprocessing as mp
 
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),

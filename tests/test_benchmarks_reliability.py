@@ -201,14 +201,14 @@ ORPHAN = """
 import os, sys, time
 from concurrent.futures import ProcessPoolExecutor
 import multiprocessing as mp
-from benchmarks.parent_watch import exit_with_parent
 from benchmarks.runner import worker_pool
+from pg_ext.core.population import exit_with_parent
 
 if sys.argv[1] == "runner":
     pool = worker_pool(1)
 else:  # the watchdog thread alone, as where prctl is not there
     pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=exit_with_parent,
-                               initargs=(os.getpid(), 0.2, False))
+                               initargs=(os.getpid(), False, 0.2))
 print(pool.submit(os.getpid).result(), flush=True)
 pool.submit(time.sleep, 120)  # a long run
 time.sleep(120)
