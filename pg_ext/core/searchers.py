@@ -27,6 +27,7 @@ from .search import (
     least_squares_gradient,
     paired_env_seeds,
 )
+from .validation import check_bool, check_choice, check_float, check_int
 
 _SEED_LIMIT = 2**31 - 1
 
@@ -82,20 +83,25 @@ class LSRSConfig:
     reward_offset: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.directions not in ("gaussian", "coordinate"):
-            raise ValueError(f"directions must be 'gaussian' or 'coordinate'; got {self.directions!r}")
-        if self.update not in ("ars", "least_squares"):
-            raise ValueError(f"update must be 'ars' or 'least_squares'; got {self.update!r}")
-        if self.n_directions < 1:
-            raise ValueError(f"n_directions must be >= 1; got {self.n_directions}")
+        # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
+        owner = "LSRS"
+        self.n_directions = check_int("n_directions", self.n_directions, 1, owner=owner)
+        self.noise_std = check_float("noise_std", self.noise_std, 0, low_open=True, owner=owner)
+        self.step_size = check_float("step_size", self.step_size, 0, low_open=True, owner=owner)
+        self.n_top = check_int("n_top", self.n_top, optional=True, owner=owner)
         if self.n_top is not None and not 1 <= self.n_top <= self.n_directions:
-            raise ValueError(f"n_top must be in [1, n_directions={self.n_directions}]; got {self.n_top}")
-        if not self.noise_std > 0:
-            raise ValueError(f"noise_std must be positive; got {self.noise_std}")
-        if self.episodes_per_candidate < 1:
-            raise ValueError(f"episodes_per_candidate must be >= 1; got {self.episodes_per_candidate}")
+            raise ValueError(f"{owner}: n_top must be in [1, n_directions={self.n_directions}] or None; got {self.n_top}")
+        self.antithetic = check_bool("antithetic", self.antithetic, owner=owner)
+        check_choice("directions", self.directions, ("gaussian", "coordinate"), owner=owner)
+        check_choice("update", self.update, ("ars", "least_squares"), owner=owner)
+        self.scale_by_return_std = check_bool("scale_by_return_std", self.scale_by_return_std, owner=owner)
+        self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
+        self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
+        self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
+        self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
         if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
-            raise ValueError("the ARS update needs antithetic pairs; use update='least_squares' for one-sided (8.6)")
+            raise ValueError(f"{owner}: the ARS update needs antithetic pairs; use update='least_squares' for one-sided "
+                             "(8.6)")
 
 
 class LSRSSearcher:
@@ -117,6 +123,13 @@ class LSRSSearcher:
     the returns used; ``normalize_observations`` feeds the policy (x - mu) / sigma with
     the statistics of all states seen before the iteration (ARS V2);
     ``common_random_numbers`` rolls theta + xi and theta - xi out under the same env seed.
+
+    A perturbed candidate whose rollout diverges (a non-finite observation, reward or
+    return) has no finite J, so its direction pair (or its row of the one-sided system,
+    or its coordinate) is dropped: the estimate is formed from the remaining pairs, with
+    b = min(n_top, pairs left), and with none left theta stays. ``tell`` reports the
+    count as ``diverged``. A diverging theta itself raises (see
+    :func:`pg_ext.core.population.check_divergence`).
     """
 
     def __init__(self, theta: np.ndarray, obs_dim: int, config: LSRSConfig, seed: int = 0):
@@ -165,21 +178,36 @@ class LSRSSearcher:
         """The frozen observation statistics the policies of this iteration see."""
         return self.obs_norm.normalizer()
 
-    def gradient(self, returns: np.ndarray) -> np.ndarray:
-        """The search direction from the returns of the population last asked for."""
+    def gradient(self, returns: np.ndarray, diverged: np.ndarray | None = None) -> np.ndarray:
+        """The search direction from the returns of the population last asked for.
+
+        ``diverged`` marks candidates without a finite return; their pairs (rows,
+        coordinates) are left out, and with none left the direction is zero.
+        """
         cfg = self.config
+        diverged = np.zeros(returns.shape[0], dtype=bool) if diverged is None else np.asarray(diverged, dtype=bool)
         if cfg.directions == "coordinate":
             p = self.n_params
-            return central_difference_gradient(returns[0::2][:p], returns[1::2][:p], cfg.noise_std)
+            ok = ~(diverged[0::2][:p] | diverged[1::2][:p])
+            g = np.zeros(p)
+            if ok.any():
+                g[ok] = central_difference_gradient(returns[0::2][:p][ok], returns[1::2][:p][ok], cfg.noise_std)
+            return g
         noise = SharedNoise(self.seed, self.n_params)
         deltas = noise.directions(self._direction_indices())
         if not cfg.antithetic:
-            return least_squares_gradient(cfg.noise_std * deltas, returns[1:], returns[0])
-        plus, minus = returns[0::2], returns[1::2]
+            ok = ~diverged[1:]
+            if not ok.any():
+                return np.zeros(self.n_params)
+            return least_squares_gradient(cfg.noise_std * deltas[ok], returns[1:][ok], returns[0])
+        ok = ~(diverged[0::2] | diverged[1::2])
+        if not ok.any():
+            return np.zeros(self.n_params)
+        plus, minus, deltas = returns[0::2][ok], returns[1::2][ok], deltas[ok]
+        n_top = None if cfg.n_top is None else min(cfg.n_top, int(ok.sum()))
         if cfg.update == "ars":
-            return ars_update_direction(deltas, plus, minus, cfg.n_top, cfg.scale_by_return_std)
-        return antithetic_least_squares_gradient(cfg.noise_std * deltas, plus, minus, cfg.n_top,
-                                                 cfg.scale_by_return_std)
+            return ars_update_direction(deltas, plus, minus, n_top, cfg.scale_by_return_std)
+        return antithetic_least_squares_gradient(cfg.noise_std * deltas, plus, minus, n_top, cfg.scale_by_return_std)
 
     def tell(self, result: PopulationResult) -> dict[str, float]:
         """Update theta from the population's returns; absorb its observation statistics."""
@@ -189,14 +217,13 @@ class LSRSSearcher:
             raise ValueError(
                 f"result has {result.returns.shape[0]} returns for a population of {len(self._asked.candidates)}"
             )
-        step = self.config.step_size * self.gradient(result.returns)
+        step = self.config.step_size * self.gradient(result.returns, result.diverged)
         self.theta = self.theta + step
         self.obs_norm.absorb(result)
         self.iteration += 1
         self._asked = None
         return {
-            "return_mean": float(result.returns.mean()),
-            "return_max": float(result.returns.max()),
+            **_return_summary(result),
             "step_norm": float(np.linalg.norm(step)),
             "theta_norm": float(np.linalg.norm(self.theta)),
         }
@@ -219,8 +246,21 @@ class LSRSSearcher:
         self.obs_norm.stats.load_state_dict(state["obs_stats"])
 
 
+def _return_summary(result: PopulationResult) -> dict[str, float]:
+    """Mean and max return over the candidates that did not diverge, and how many did."""
+    finite = result.finite_returns
+    return {
+        "return_mean": float(finite.mean()) if finite.size else float("nan"),
+        "return_max": float(finite.max()) if finite.size else float("nan"),
+        "diverged": float(result.n_diverged),
+    }
+
+
 class _CoordinatePopulation(Population):
     """theta +/- eps e_i for i = 1..p, in the order (+e_1, -e_1, +e_2, -e_2, ...)."""
+
+    def is_unperturbed(self, i: int) -> bool:
+        return False  # every point is theta moved along a coordinate
 
     def parameters(self, which=None) -> np.ndarray:
         p = self.base.shape[0]
@@ -247,17 +287,32 @@ class CEMConfig:
     reward_offset: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.population_size < 1:
-            raise ValueError(f"population_size must be >= 1; got {self.population_size}")
-        if not self.init_std > 0:
-            raise ValueError(f"init_std must be positive; got {self.init_std}")
+        # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
+        owner = "CEM"
+        self.population_size = check_int("population_size", self.population_size, 1, owner=owner)
+        self.init_std = check_float("init_std", self.init_std, 0, low_open=True, owner=owner)
         if isinstance(self.elite, str):
             if self.elite != "improvement":
-                raise ValueError(f"elite must be 'improvement' (the rule of (8.7)) or a fraction in (0, 1]; got {self.elite!r}")
-        elif not 0 < float(self.elite) <= 1:
-            raise ValueError(f"elite fraction must be in (0, 1]; got {self.elite}")
-        if self.episodes_per_candidate < 1:
-            raise ValueError(f"episodes_per_candidate must be >= 1; got {self.episodes_per_candidate}")
+                raise ValueError(f"{owner}: elite must be 'improvement' (the rule of (8.7)) or a fraction in (0, 1]; "
+                                 f"got {self.elite!r}")
+        else:
+            try:
+                self.elite = check_float("elite", self.elite, 0, 1, low_open=True, owner=owner)
+            except ValueError:
+                raise ValueError(f"{owner}: elite must be 'improvement' (the rule of (8.7)) or a fraction in (0, 1]; "
+                                 f"got {self.elite!r}") from None
+        self.extra_noise = check_float("extra_noise", self.extra_noise, 0, owner=owner)
+        # the schedules of pg_ext.core.search.extra_noise_schedule
+        check_choice("extra_noise_schedule", self.extra_noise_schedule, ("linear", "geometric", "constant"), owner=owner)
+        if self.extra_noise_schedule == "geometric":
+            self.extra_noise_decay = check_float("extra_noise_decay", self.extra_noise_decay, 0, 1, low_open=True,
+                                                 owner=f"{owner} (extra_noise_schedule='geometric')")
+        else:
+            self.extra_noise_decay = check_float("extra_noise_decay", self.extra_noise_decay, 0, owner=owner)
+        self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
+        self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
+        self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
+        self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
 
 
 class CEMSearcher:
@@ -271,6 +326,12 @@ class CEMSearcher:
     (``extra_noise``, decaying per ``extra_noise_schedule``). With
     ``common_random_numbers`` every candidate of a population is rolled out under the same
     env seeds, so the ranking compares policies, not noise draws.
+
+    A sample whose rollout diverges (a non-finite observation, reward or return) ranks
+    worst: its return counts as -inf, below every finite one, so it never improves on
+    J(theta^k) and enters the elite only when fewer samples than elites stayed finite.
+    ``tell`` reports the count as ``diverged``; a diverging mean (candidate 0 of the
+    improvement rule) raises.
     """
 
     def __init__(self, mean: np.ndarray, obs_dim: int, config: CEMConfig, seed: int = 0):
@@ -307,20 +368,17 @@ class CEMSearcher:
         population, self._asked = self._asked, None
         if result.returns.shape != (len(population.candidates),):
             raise ValueError(f"result has {result.returns.shape[0]} returns for a population of {len(population.candidates)}")
+        ranked = np.where(result.diverged, -np.inf, result.returns)  # a diverged sample ranks worst
         if self.uses_improvement_rule:
             samples = population.parameters(range(1, len(population.candidates)))
-            self.mean, self.std = cem_improvement_update(samples, result.returns[1:], self.mean, result.returns[0], self.std)
+            self.mean, self.std = cem_improvement_update(samples, ranked[1:], self.mean, ranked[0], self.std)
         else:
             cfg = self.config
             z = extra_noise_schedule(self.iteration, cfg.extra_noise, cfg.extra_noise_decay, cfg.extra_noise_schedule)
-            self.mean, self.std = cem_elite_update(population.parameters(), result.returns, float(cfg.elite), z)
+            self.mean, self.std = cem_elite_update(population.parameters(), ranked, float(cfg.elite), z)
         self.obs_norm.absorb(result)
         self.iteration += 1
-        return {
-            "return_mean": float(result.returns.mean()),
-            "return_max": float(result.returns.max()),
-            "std_mean": float(self.std.mean()),
-        }
+        return {**_return_summary(result), "std_mean": float(self.std.mean())}
 
     def state_dict(self) -> dict[str, Any]:
         return {
