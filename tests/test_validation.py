@@ -275,6 +275,13 @@ def test_qvac_loss_refuses_bad_hyperparameters(name, value):
     _raises_naming(name, value, lambda: QVACLoss(_actor(), _qvalue(), _value(), **{name: value}))
 
 
+@pytest.mark.parametrize("make", [lambda: PGLoss(_actor()), lambda: QVACLoss(_actor(), _qvalue(), _value())])
+def test_make_value_estimator_checks_gamma_as_the_constructor_does(make):
+    loss = make()
+    _raises_naming("gamma", 1.5, lambda: loss.make_value_estimator(gamma=1.5))
+    assert loss.make_value_estimator(gamma=0.5).gamma == 0.5
+
+
 @pytest.mark.parametrize("name, value", [
     ("total_frames", 0), ("total_frames", 1e6), ("optim_steps_per_batch", 0), ("clip_norm", -0.5),
     ("clip_norm", NAN), ("clip_grad_norm", "yes"),

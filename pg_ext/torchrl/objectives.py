@@ -12,6 +12,12 @@ the consistency penalty of :class:`QVACLoss` are :mod:`pg_ext.core.critics`'. Th
 only moves tensors between TensorDicts and those functions: it reshapes a batch into
 trajectories, checks that it has the layout the estimator needs, and wraps the TorchRL
 networks as plain tensor functions.
+
+Both losses run the same checks on every batch first (``_check_batch``): every entry they
+read is present under its configured key (KeyError naming it; a missing done or
+terminated flag is not taken to mean "never ends"), the batch has a valid step, the
+action has the shape of the actor's actions, and the values read are finite (ValueError
+naming the entry, row and step).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import distributions as D
 from torch import nn
 from torch.func import functional_call
@@ -31,7 +37,6 @@ from torchrl.modules.distributions import has_analytic_entropy
 from torchrl.objectives.common import LossModule
 
 from pg_ext.core.critics import (
-    TD_TARGETS,
     advantage,
     advantage_actor_loss,
     advantage_moments,
@@ -44,10 +49,10 @@ from pg_ext.core.critics import (
 from pg_ext.core.returns import discounted_return
 from pg_ext.core.score import (
     TrajectoryBatch,
-    check_policy_gradient_options,
     policy_gradient,
     policy_parameters,
 )
+from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
 __all__ = ["PGLoss", "QVACLoss", "TrajectoryLayoutError"]
 
@@ -161,13 +166,6 @@ def _check_probabilistic_actor(actor, loss_name: str) -> None:
                          f"get_dist gives u_theta(. | x); got {type(actor).__name__}")
 
 
-def _check_entropy_options(loss_name: str, entropy_coeff: float, samples_mc_entropy: int) -> None:
-    if not entropy_coeff >= 0:
-        raise ValueError(f"{loss_name}: entropy_coeff must be >= 0; got {entropy_coeff}")
-    if samples_mc_entropy < 1:
-        raise ValueError(f"{loss_name}: samples_mc_entropy must be >= 1; got {samples_mc_entropy}")
-
-
 def _entropy_bonus(actor: nn.Module, td: TensorDictBase, mask: torch.Tensor | None, coeff: float,
                    samples: int) -> dict:
     """``entropy``, the policy's entropy averaged over the valid steps of ``td``, and
@@ -259,10 +257,16 @@ class _QFunction(nn.Module):
         return out.squeeze(-1) if out.shape[-1:] == (1,) else out
 
 
-def _flag(td: TensorDictBase, key: NestedKey, default: bool = False) -> torch.Tensor:
-    """A per-step boolean entry (``(..., 1)`` squeezed) of a TensorDict, or a constant."""
+def _flag(td: TensorDictBase, key: NestedKey, default: bool | None = None) -> torch.Tensor:
+    """A per-step boolean entry (``(..., 1)`` squeezed) of a TensorDict.
+
+    Where it is absent: the constant ``default`` (the mask: every step valid), or, with no
+    default, KeyError -- a missing done or terminated flag must not read as "never ends".
+    """
     t = td.get(key, None)
     if t is None:
+        if default is None:
+            raise KeyError(f"the batch has no {_key_str(key)!r} entry")
         return torch.full(td.batch_size, default, dtype=torch.bool, device=td.device)
     t = t.bool()
     while t.ndim > td.batch_dims:
@@ -271,13 +275,144 @@ def _flag(td: TensorDictBase, key: NestedKey, default: bool = False) -> torch.Te
 
 
 def _scalar_per_step(td: TensorDictBase, key: NestedKey, what: str) -> torch.Tensor:
-    t = td.get(key)
+    t = td.get(key, None)
+    if t is None:
+        raise KeyError(f"the batch has no {what} {_key_str(key)!r}")
     if t.ndim == td.batch_dims + 1 and t.shape[-1] == 1:
         t = t.squeeze(-1)
     if t.shape != td.batch_size:
         raise ValueError(f"{what} {_key_str(key)!r} must hold one scalar per step (shape {tuple(td.batch_size)} or "
                          f"{tuple(td.batch_size) + (1,)}); got {tuple(t.shape)}")
     return t
+
+
+# --------------------------------------------------------------------------------- batch checks
+#
+# What both losses check on a batch before any math, through _check_batch. They exist because
+# each of these inputs otherwise gives a wrong number or an error far from its cause: a missing
+# entry reads as None (AttributeError: 'NoneType' ...), a missing done flag as "never ends", an
+# empty batch fails in a reshape, a NaN goes through the critics' TD losses to NaN losses, and an
+# action narrower than the actor's is broadcast by log_prob (PGLoss's gradient then doubles).
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """An entry a loss reads: its key in the batch, what it is (for messages), and the
+    ``set_keys`` name that renames it (None for a network's in_key)."""
+
+    key: NestedKey
+    what: str
+    setting: str | None = None
+    finite: bool = True
+
+    def describe(self) -> str:
+        renamed = f", set_keys({self.setting}=...)" if self.setting else ""
+        return f"{_key_str(self.key)!r} ({self.what}{renamed})"
+
+
+def _next(key: NestedKey) -> NestedKey:
+    return unravel_key(("next", key))
+
+
+def _unique(entries: Sequence[_Entry]) -> list[_Entry]:
+    """The entries with each key once (the first mention: actor and critics share observations)."""
+    seen, out = set(), []
+    for e in entries:
+        k = unravel_key(e.key)
+        if k not in seen:
+            seen.add(k)
+            out.append(e)
+    return out
+
+
+def _step_entries(keys, *, terminated: bool) -> list[_Entry]:
+    """The per-step entries of a loss's ``tensor_keys``: the action, the reward and the done
+    flag, and the terminated flag where a TD target bootstraps (a critic is fitted)."""
+    entries = [_Entry(keys.action, "action", "action"), _Entry(_next(keys.reward), "reward", "reward"),
+               _Entry(_next(keys.done), "done flag, where episodes end", "done", finite=False)]
+    if terminated:
+        entries.append(_Entry(_next(keys.terminated), "terminated flag, where TD targets stop bootstrapping",
+                              "terminated", finite=False))
+    return entries
+
+
+def _require_entries(td: TensorDictBase, entries: Sequence[_Entry], loss_name: str) -> None:
+    """KeyError naming every entry the loss reads that the batch lacks, under the configured keys.
+
+    Without it a missing entry reads as None deep inside the loss, and a missing done or
+    terminated flag would silently mean "episodes never end".
+    """
+    keys = td.keys(True)
+    missing = [e for e in entries if e.key not in keys]
+    if missing:
+        raise KeyError(f"{loss_name}: the batch has no {', '.join(e.describe() for e in missing)}; it holds "
+                       f"{sorted(_key_str(k) for k in td.keys(True, True))}")
+
+
+def _require_steps(td: TensorDictBase, valid: torch.Tensor, loss_name: str, mask_key: NestedKey) -> None:
+    """ValueError on an empty batch, or one whose steps are all padding: no step to average over."""
+    if td.batch_size.numel() == 0:  # (not td.numel(), which counts an empty batch as 1)
+        raise ValueError(f"{loss_name}: empty batch (batch_size {tuple(td.batch_size)}); it needs at least one step")
+    if not bool(valid.any()):
+        raise ValueError(f"{loss_name}: the batch has no valid step (every {_key_str(mask_key)!r} entry is False)")
+
+
+def _require_actor_action_shape(actor: nn.Module, td: TensorDictBase, action_key: NestedKey, loss_name: str) -> None:
+    """ValueError when the batch's action per step has another shape than the actor's actions.
+
+    log_prob broadcasts a narrower action against the distribution (a (.., 1) action against
+    a 2-d Gaussian gives two log-densities per step), so the loss would be computed, wrong:
+    PGLoss's gradient comes out exactly twice the right one for a 1-wide action. The actor's
+    shape is that of one sample at one step (drawn with the RNG state restored afterwards, so
+    the check changes no later draw): the distributions' batch and event shapes do not give
+    it (TorchRL's OneHotCategorical reports no event shape).
+    """
+    one = td.reshape(-1)[:1].select(*actor.in_keys, strict=True)
+    device = td.device if td.device is not None and td.device.type != "cpu" else None
+    with torch.no_grad(), _no_distribution_validation(), torch.random.fork_rng(devices=[device] if device else []):
+        expected = tuple(actor.get_dist(one).sample().shape[1:])
+    action = td.get(action_key)
+    got = tuple(action.shape[td.batch_dims:])
+    if got != expected:
+        raise ValueError(f"{loss_name}: the batch's {_key_str(action_key)!r} has shape {got} per step "
+                         f"(batch {tuple(action.shape)}), but the actor's actions have shape {expected}")
+
+
+def _require_finite(td: TensorDictBase, read: torch.Tensor, valid: torch.Tensor, entries: Sequence[_Entry],
+                    loss_name: str) -> None:
+    """ValueError naming the first non-finite entry on a step the loss reads (``read``).
+
+    A NaN or inf observation, action or reward gives NaN losses (and NaN parameters after a
+    step) rather than an error; PGLoss's core estimator refuses them, and this is the same
+    refusal for every loss, before any network runs. Padding (not ``valid``) is read too where
+    a critic is fitted: the TD losses are masked by multiplication, and 0 x NaN is NaN.
+    """
+    for e in entries:
+        if not e.finite:
+            continue
+        t = td.get(e.key)
+        if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+            continue
+        bad = read & ~torch.isfinite(t.reshape(*td.batch_size, -1)).all(-1)
+        if bool(bad.any()):
+            idx = tuple(int(i) for i in torch.nonzero(bad)[0])
+            where = f"in row {idx[0]} at step {idx[1]}" if len(idx) == 2 else f"at batch index {idx}"
+            step = "a valid step" if bool(valid[idx]) else "a padding step, which the critics' TD losses read too"
+            raise ValueError(f"{loss_name}: non-finite {e.what} {_key_str(e.key)!r} {where} ({step})")
+
+
+def _check_batch(td: TensorDictBase, entries: Sequence[_Entry], *, actor: nn.Module, action_key: NestedKey,
+                 mask_key: NestedKey, loss_name: str, reads_padding: bool) -> None:
+    """Every check both losses make on a batch before computing anything: the entries they
+    read are there, there is a step to average over, the action has the actor's shape, and
+    the values read are finite -- on the valid steps, and with ``reads_padding`` (a critic is
+    fitted) on the padding steps too."""
+    _require_entries(td, entries, loss_name)
+    valid = _flag(td, mask_key, default=True)  # without a mask entry every step is valid
+    _require_steps(td, valid, loss_name, mask_key)
+    _require_actor_action_shape(actor, td, action_key, loss_name)
+    read = torch.ones_like(valid) if reads_padding else valid
+    _require_finite(td, read, valid, entries, loss_name)
 
 
 def _as_trajectories(tensordict: TensorDictBase, keys, *, loss_name: str, whole_episodes: bool,
@@ -354,8 +489,8 @@ def _gamma_hyperparameter(loss: LossModule, value_type, hyperparams: dict) -> Lo
     unknown = set(hyperparams) - {"gamma", "device"}
     if unknown:
         raise TypeError(f"{name}.make_value_estimator accepts gamma only; got {sorted(unknown)}")
-    if "gamma" in hyperparams:
-        loss.gamma = float(hyperparams["gamma"])
+    if "gamma" in hyperparams:  # the constructor's rule, not a second copy of it
+        loss.gamma = validate_pg_hyperparameters(f"{name}.make_value_estimator", gamma=hyperparams["gamma"])["gamma"]
     return loss
 
 
@@ -389,6 +524,13 @@ class PGLoss(LossModule):
     built from per-trajectory scores g(tau). Rows that start mid-episode (step count not 0)
     are rejected unless ``allow_partial_trajectories=True``; rows cut by the end of the
     batch are accepted (a trajectory truncated there).
+
+    Bad batches are refused before any math, as :class:`QVACLoss` refuses them: a missing
+    entry (the action, ``("next", reward)``, ``("next", done)``; with a critic also its
+    inputs at x_{k+1} and ``("next", terminated)``) raises ``KeyError`` naming the configured
+    key; an empty batch, an action whose shape is not the actor's, or a non-finite value
+    on a valid step (and, with a critic, on padding too: its TD loss reads it) raises
+    ``ValueError``.
 
     Args:
         actor_network (ProbabilisticTensorDictSequential): the policy u_theta(u | x), e.g. a
@@ -460,10 +602,12 @@ class PGLoss(LossModule):
                  optimal_estimate: str = "batch", mean_estimate: str = "batch", state_discount: bool = True,
                  value_coeff: float = 1.0, td_target: str = "semi_gradient",
                  allow_partial_trajectories: bool = False, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
-        check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
-        _check_entropy_options("PGLoss", entropy_coeff, samples_mc_entropy)
-        if td_target not in TD_TARGETS:
-            raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
+        # every hyperparameter is checked by core (pg_ext.core.validation), as for the SB3 PG
+        hp = validate_pg_hyperparameters(
+            "PGLoss", baseline=baseline, form=form, gamma=gamma, optimal_estimate=optimal_estimate,
+            mean_estimate=mean_estimate, state_discount=state_discount, value_coeff=value_coeff, td_target=td_target,
+            allow_partial_trajectories=allow_partial_trajectories, entropy_coeff=entropy_coeff,
+            samples_mc_entropy=samples_mc_entropy)
         if baseline == "value" and critic_network is None:
             raise ValueError("PGLoss(baseline='value') needs a critic_network v(x)")
         if baseline == "value" and form != "reward_to_go":
@@ -479,15 +623,15 @@ class PGLoss(LossModule):
         self.critic_network = critic_network
         self.baseline = baseline
         self.form = form
-        self.gamma = float(gamma)
+        self.gamma = hp["gamma"]
         self.optimal_estimate = optimal_estimate
         self.mean_estimate = mean_estimate
-        self.state_discount = state_discount
-        self.value_coeff = float(value_coeff)
+        self.state_discount = hp["state_discount"]
+        self.value_coeff = hp["value_coeff"]
         self.td_target = td_target
-        self.allow_partial_trajectories = allow_partial_trajectories
-        self.entropy_coeff = float(entropy_coeff)
-        self.samples_mc_entropy = int(samples_mc_entropy)
+        self.allow_partial_trajectories = hp["allow_partial_trajectories"]
+        self.entropy_coeff = hp["entropy_coeff"]
+        self.samples_mc_entropy = hp["samples_mc_entropy"]
         keys = getattr(actor_network, "dist_sample_keys", None)
         if keys:
             self.set_keys(action=keys[0])
@@ -520,7 +664,21 @@ class PGLoss(LossModule):
 
     # -- pieces
 
+    def _batch_entries(self) -> list[_Entry]:
+        """The entries the loss reads: the action, the actor's inputs, the reward and the done
+        flag; with a critic, its inputs at x_k and x_{k+1} and the terminated flag (the TD target)."""
+        critic = self.critic_network
+        entries = [*_step_entries(self.tensor_keys, terminated=critic is not None),
+                   *(_Entry(key, "actor input") for key in self.actor_network.in_keys)]
+        if critic is not None:
+            entries += [*(_Entry(key, "critic input") for key in critic.in_keys),
+                        *(_Entry(_next(key), "next critic input") for key in critic.in_keys)]
+        return _unique(entries)
+
     def _trajectories(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+        _check_batch(tensordict, self._batch_entries(), actor=self.actor_network, action_key=self.tensor_keys.action,
+                     mask_key=self.tensor_keys.mask, loss_name="PGLoss",
+                     reads_padding=self.critic_network is not None)  # core zeroes padding for the gradient
         return _as_trajectories(tensordict, self.tensor_keys, loss_name=f"PGLoss(baseline={self.baseline!r})",
                                 whole_episodes=True, allow_partial=self.allow_partial_trajectories)
 
@@ -637,6 +795,12 @@ class QVACLoss(LossModule):
     A batch out of time order (checked on ``step_count``, when present) raises
     :class:`TrajectoryLayoutError`, since u_{k+1} must come from the step after u_k.
 
+    Bad batches are refused before any math, as :class:`PGLoss` refuses them: a missing
+    action, ``("next", reward)``, ``("next", done)``, ``("next", terminated)`` or network
+    input (at x_k or x_{k+1}) raises ``KeyError`` naming the configured key; an empty batch,
+    an action whose shape is not the actor's, or a non-finite value (on any step, padding
+    included: the TD losses read it) raises ``ValueError``.
+
     QVAC needs a continuous action space: q is a function of [x; u] (8.5). A discrete
     actor raises ``ValueError``.
 
@@ -705,32 +869,27 @@ class QVACLoss(LossModule):
                  value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False,
                  clip_epsilon: float | None = None, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
         _check_probabilistic_actor(actor_network, "QVACLoss")
-        _check_entropy_options("QVACLoss", entropy_coeff, samples_mc_entropy)
-        if clip_epsilon is not None and not clip_epsilon > 0:
-            raise ValueError(f"QVACLoss: clip_epsilon must be > 0 or None; got {clip_epsilon}")
-        if td_target not in TD_TARGETS:
-            raise ValueError(f"unknown td_target {td_target!r}; known: {TD_TARGETS}")
-        if consistency_detach not in (None, "q", "v"):
-            raise ValueError(f"consistency_detach must be None, 'q' or 'v'; got {consistency_detach!r}")
-        if consistency_samples < 1:
-            raise ValueError(f"consistency_samples must be >= 1; got {consistency_samples}")
-        if consistency_coeff < 0:
-            raise ValueError(f"consistency_coeff must be >= 0; got {consistency_coeff}")
+        # every hyperparameter is checked by core (pg_ext.core.validation), as for the SB3 QVAC
+        hp = validate_qvac_hyperparameters(
+            "QVACLoss", consistency_coeff=consistency_coeff, consistency_samples=consistency_samples,
+            consistency_detach=consistency_detach, gamma=gamma, qvalue_coeff=qvalue_coeff, value_coeff=value_coeff,
+            td_target=td_target, normalize_advantage=normalize_advantage, clip_epsilon=clip_epsilon,
+            entropy_coeff=entropy_coeff, samples_mc_entropy=samples_mc_entropy)
         super().__init__()
         self.actor_network = actor_network
         self.qvalue_network = qvalue_network
         self.value_network = value_network
-        self.consistency_coeff = float(consistency_coeff)
-        self.consistency_samples = int(consistency_samples)
+        self.consistency_coeff = hp["consistency_coeff"]
+        self.consistency_samples = hp["consistency_samples"]
         self.consistency_detach = consistency_detach
-        self.gamma = float(gamma)
-        self.qvalue_coeff = float(qvalue_coeff)
-        self.value_coeff = float(value_coeff)
+        self.gamma = hp["gamma"]
+        self.qvalue_coeff = hp["qvalue_coeff"]
+        self.value_coeff = hp["value_coeff"]
         self.td_target = td_target
-        self.normalize_advantage = normalize_advantage
-        self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
-        self.entropy_coeff = float(entropy_coeff)
-        self.samples_mc_entropy = int(samples_mc_entropy)
+        self.normalize_advantage = hp["normalize_advantage"]
+        self.clip_epsilon = hp["clip_epsilon"]
+        self.entropy_coeff = hp["entropy_coeff"]
+        self.samples_mc_entropy = hp["samples_mc_entropy"]
         keys = getattr(actor_network, "dist_sample_keys", None)
         if keys:
             self.set_keys(action=keys[0])
@@ -781,8 +940,24 @@ class QVACLoss(LossModule):
 
     # -- pieces
 
+    def _batch_entries(self) -> list[_Entry]:
+        """The entries the loss reads: the action, the reward, the done and terminated flags, and
+        the networks' inputs at x_k and at x_{k+1} (the critics bootstrap there, and u_{k+1} is
+        sampled there where the batch has none)."""
+        k = self.tensor_keys
+        inputs = [key for net in (self.actor_network, self.qvalue_network, self.value_network)
+                  for key in net.in_keys if key != k.action]
+        return _unique([*_step_entries(k, terminated=True),
+                        *(_Entry(key, "observation (a network input)") for key in inputs),
+                        *(_Entry(_next(key), "next observation (a network input)") for key in inputs)])
+
+    def _check(self, td: TensorDictBase) -> None:
+        _check_batch(td, self._batch_entries(), actor=self.actor_network, action_key=self.tensor_keys.action,
+                     mask_key=self.tensor_keys.mask, loss_name="QVACLoss", reads_padding=True)
+
     def _prepare(self, tensordict: TensorDictBase) -> dict:
         """Everything the four losses share, computed once per batch (rows of consecutive steps)."""
+        self._check(tensordict)
         td, mask = _as_trajectories(tensordict, self.tensor_keys, loss_name="QVACLoss", whole_episodes=False)
         return self._parts(td, mask)
 
@@ -898,6 +1073,7 @@ class QVACLoss(LossModule):
     def _flat_parts(self, flat: TensorDictBase) -> dict:
         if ("qvac", "next_action") not in flat.keys(True):
             raise KeyError("QVACLoss's minibatch losses take the output of QVACLoss.transitions(batch)")
+        self._check(flat)
         return self._parts(flat, torch.ones(flat.batch_size, dtype=torch.bool, device=flat.device))
 
     def minibatch_critic_loss(self, flat: TensorDictBase) -> TensorDictBase:
