@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from tensordict.nn import AddStateIndependentNormalScale, NormalParamExtractor, TensorDictModule
 from torch import nn
 from torch.distributions import Independent, Normal
-from torchrl.envs import RewardScaling
+from torchrl.envs import RewardScaling, Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, OneHotCategorical, ProbabilisticActor, TanhNormal, ValueOperator
 
@@ -688,6 +688,80 @@ def test_search_bad_inputs_and_a_nan_reward_named():
     cem = CEM(policy, nan_env, population_size=2, seed=0, progress_bar=False, task="lqr/dean")
     with pytest.raises(EvaluationError, match=r"lqr/dean: non-finite reward nan at step 0 of candidate 0 \(seed \d+\)"):
         cem.train(100)
+
+
+class _RecordActions(Transform):
+    """Keeps every action the search writes into the env (the step's input, before the env sees it)."""
+
+    def __init__(self):
+        super().__init__()
+        self.actions = []
+
+    def _inv_call(self, tensordict):
+        self.actions.append(tensordict.get("action").clone())
+        return tensordict
+
+
+def _cartpole_scores_policy():
+    """A linear policy writing act_dim = 2 scores, as the SB3 LinearPolicy does on a Discrete space."""
+    lin = nn.Linear(4, 2, bias=False)
+    nn.init.zeros_(lin.weight)
+    return TensorDictModule(lin, in_keys=["observation"], out_keys=["action"])
+
+
+@pytest.mark.parametrize("cls,kw", [(LSRS, dict(n_directions=4, noise_std=0.1, step_size=0.05)),
+                                    (CEM, dict(population_size=8, init_std=0.5, elite=0.25))])
+def test_search_on_cartpole_acts_with_the_argmax_written_one_hot(cls, kw):
+    """CartPole's OneHot action spec: the policy's 2 outputs are scores, the action their argmax as a
+    one-hot vector (OneHot.project would read them as probabilities and sample). 5 populations of
+    8 on a batched env of 8, about 2 s; the returns rise (LSRS 33 -> 241, CEM 17 -> 126 measured)."""
+    record = _RecordActions()
+    env = make_batched_env("classic/CartPole-v1", 8).append_transform(record)
+    search = cls(_cartpole_scores_policy(), env, seed=0, progress_bar=False, **kw)
+    infos = [search.iteration() for _ in range(5)]
+    spec = env.full_action_spec["action"]
+    actions = torch.stack(record.actions)
+    assert actions.shape[1:] == spec.shape == (8, 2) and actions.dtype == spec.dtype
+    assert all(spec.is_in(a) for a in actions) and bool((actions.sum(-1) == 1).all())
+    assert set(actions.argmax(-1).flatten().tolist()) == {0, 1}
+    returns = [info["return_mean"] for info in infos]
+    assert all(np.isfinite(returns)) and returns[-1] > returns[0]
+    env.close()
+
+
+def test_search_writes_indices_for_a_categorical_spec_and_takes_a_one_hot_actor():
+    from torchrl.envs import GymEnv
+
+    record = _RecordActions()
+    env = GymEnv("CartPole-v1", categorical_action_encoding=True).append_transform(record)  # Categorical, shape ()
+    lsrs = LSRS(_cartpole_scores_policy(), env, n_directions=2, noise_std=0.1, seed=0, progress_bar=False)
+    info = lsrs.iteration()
+    assert np.isfinite(info["return_mean"])
+    actions = torch.stack(record.actions)
+    assert actions.shape[1:] == () and set(actions.tolist()) <= {0, 1}
+    # a OneHotCategorical actor acts with its mode, a one-hot vector: its own argmax
+    torch.manual_seed(0)
+    actor = ProbabilisticActor(TensorDictModule(nn.Linear(4, 2), ["observation"], ["logits"]), in_keys=["logits"],
+                               distribution_class=OneHotCategorical)
+    assert np.isfinite(CEM(actor, make_batched_env("classic/CartPole-v1", 2), population_size=2, seed=0,
+                           progress_bar=False).iteration()["return_mean"])
+
+
+def test_search_refuses_a_discrete_policy_of_the_wrong_width_and_multi_discrete_specs():
+    from torchrl.data import MultiOneHot
+
+    env = make_batched_env("classic/CartPole-v1", 2)
+    wrong = TensorDictModule(nn.Linear(4, 1), in_keys=["observation"], out_keys=["action"])
+    with pytest.raises(ValueError, match=r"LSRS: the env's action 'action' is discrete \(OneHot over 2 actions, "
+                                         r"spec shape \(2, 2\)\), so the policy must output 2 scores per env.*"
+                                         r"it wrote shape \(2, 1\)"):
+        LSRS(wrong, env, n_directions=1, seed=0, progress_bar=False).iteration()
+    env.close()
+
+    from pg_ext.torchrl.search import _ActionWriter
+
+    with pytest.raises(ValueError, match="CEM acts on continuous, OneHot and Categorical action specs.*MultiOneHot"):
+        _ActionWriter(MultiOneHot(nvec=[2, 3]), "CEM", "action")
 
 
 # ------------------------------------------------------------------------------------

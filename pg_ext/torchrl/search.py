@@ -21,6 +21,11 @@ How the population is batched. Each candidate's episode is a *job*
   for one candidate after the other, without ``vmap``. A population whose size is a
   multiple of ``B`` keeps every sub-env busy.
 
+Actions: a continuous policy output is projected into the action spec's bounds; for a
+discrete spec (``OneHot``, as TorchRL encodes gymnasium's ``Discrete``, or ``Categorical``)
+the policy outputs one score per action and the env gets their argmax, one-hot or as an
+index, as the SB3 :class:`~pg_ext.sb3.CEM`/:class:`~pg_ext.sb3.LSRS` act (``_ActionWriter``).
+
 A sub-env whose episode ends is reset by ``step_and_maybe_reset`` and idles (its steps are
 not counted) until the chunk is done. Every job's episode starts from a reset seeded with
 the job's seed, as the core evaluators do, so results depend on (seed, iteration, theta)
@@ -33,6 +38,7 @@ chunk for a batched one (common random numbers are then not imposed, and a warni
 from __future__ import annotations
 
 import functools
+import math
 import time
 import warnings
 from abc import ABC, abstractmethod
@@ -43,6 +49,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torchrl.data import Binary, Categorical, MultiCategorical, MultiOneHot, OneHot
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.libs.gym import GymWrapper
@@ -54,6 +61,7 @@ from pg_ext.core.population import (
     Normalizer,
     Population,
     PopulationResult,
+    StateMoments,
     assemble,
     make_jobs,
 )
@@ -212,6 +220,64 @@ class _BatchedPolicy:
             return self.policy(td)
 
 
+# --------------------------------------------------------------------------------- actions
+
+
+class _ActionWriter:
+    """The policy's output as an action of the env's action spec.
+
+    Continuous specs (``Bounded``, ``Unbounded``): the output is the action, projected
+    into the spec's bounds (``spec.project``).
+
+    Discrete specs are acted on as the SB3 :class:`~pg_ext.sb3.CEM` and
+    :class:`~pg_ext.sb3.LSRS` act on a ``Discrete`` space: the policy outputs ``n``
+    scores, one per action, and the action is their argmax, written in the spec's own
+    encoding -- a one-hot vector for ``OneHot`` (TorchRL's encoding of gymnasium's
+    ``Discrete``, e.g. CartPole) or an index for ``Categorical``. ``spec.project`` cannot
+    be used there: ``OneHot.project`` reads an output that is not one-hot as probabilities
+    and samples from them (``torch.multinomial``), which fails on negative scores and
+    would make the deterministic rollouts random. A one-hot output (the mode of a
+    ``OneHotCategorical`` actor) is its own argmax, and a ``Categorical`` spec also takes
+    integer indices in its own shape (the mode of a ``Categorical`` actor), so such
+    actors act unchanged. Multi-discrete and binary specs are refused.
+    """
+
+    def __init__(self, spec, owner: str, action_key: NestedKey):
+        self.spec = spec
+        self.owner = owner
+        self.action_key = action_key
+        if isinstance(spec, (MultiOneHot, MultiCategorical, Binary)):
+            raise ValueError(f"{owner} acts on continuous, OneHot and Categorical action specs; the env's action "
+                             f"{action_key!r} has a {type(spec).__name__} spec of shape {tuple(spec.shape)}")
+        if isinstance(spec, OneHot):
+            self.kind, self.n = "one_hot", int(spec.space.n)
+        elif isinstance(spec, Categorical):
+            self.kind, self.n = "categorical", int(spec.space.n)
+        elif getattr(spec, "domain", None) == "discrete":
+            raise ValueError(f"{owner} acts on continuous, OneHot and Categorical action specs; the env's action "
+                             f"{action_key!r} has a discrete {type(spec).__name__} spec")
+        else:
+            self.kind, self.n = "continuous", None
+
+    def __call__(self, out: torch.Tensor) -> torch.Tensor:
+        if self.kind == "continuous":
+            return self.spec.project(out)
+        spec, n = self.spec, self.n
+        count = spec.shape.numel() // (n if self.kind == "one_hot" else 1)  # actions in this call: one per env
+        if self.kind == "categorical" and not out.is_floating_point() and out.numel() == count:
+            return out.reshape(spec.shape).to(spec.dtype)  # already indices
+        if out.shape[-1:] != (n,) or out.numel() != count * n:
+            encoded = "a one-hot vector" if self.kind == "one_hot" else "an index"
+            raise ValueError(f"{self.owner}: the env's action {self.action_key!r} is discrete "
+                             f"({type(spec).__name__} over {n} actions, spec shape {tuple(spec.shape)}), so the "
+                             f"policy must output {n} scores per env, whose argmax is the action (written as "
+                             f"{encoded}); it wrote shape {tuple(out.shape)}")
+        index = out.argmax(-1)  # a one-hot output is its own argmax
+        if self.kind == "one_hot":
+            index = torch.nn.functional.one_hot(index, n)
+        return index.reshape(spec.shape).to(spec.dtype)
+
+
 # --------------------------------------------------------------------------------- the shared driver
 
 
@@ -252,6 +318,7 @@ class _PopulationSearch(ABC):
         obs_shape = env.observation_spec[observation_key].shape[env.batch_dims:]
         self.obs_dim = int(torch.Size(obs_shape).numel())
         self._action_spec = env.full_action_spec[env.action_key]
+        self._to_action = _ActionWriter(self._action_spec, name, env.action_key)
         self._done_key = "done" if "done" in env.done_keys else env.done_keys[0]
         self._policy = _BatchedPolicy(policy)
         theta = np.zeros(self._policy.layout.size) if zero_policy else self._policy.flat()
@@ -276,7 +343,12 @@ class _PopulationSearch(ABC):
     # -- rollouts
 
     def _rollout(self, rows: np.ndarray, seeds: list[int], normalizer: Normalizer | None, jobs) -> list[tuple]:
-        """One chunk: sub-env i runs one episode with parameters ``rows[i]``; returns per-job sums."""
+        """One chunk: sub-env i runs one episode with parameters ``rows[i]``; returns per-job results.
+
+        A row whose observation or reward turns non-finite ends its episode there as diverged
+        (its states stay out of the statistics); a non-finite first observation is the env's
+        own fault and raises.
+        """
         env, B, key = self.env, self.n_envs, self.observation_key
         params = self._policy.stacked(rows)
         td = self._reset(seeds)
@@ -284,40 +356,54 @@ class _PopulationSearch(ABC):
         alive[: len(jobs)] = True
         ret = torch.zeros(B, dtype=torch.float64)
         length = torch.zeros(B, dtype=torch.int64)
-        obs_sum = torch.zeros(B, self.obs_dim, dtype=torch.float64)
-        obs_sumsq = torch.zeros(B, self.obs_dim, dtype=torch.float64)
+        diverged: list[str | None] = [None] * B
+        moments = StateMoments(B, self.obs_dim)
         mean = std = None
         if normalizer is not None:
             mean = torch.as_tensor(normalizer.mean)
             std = torch.as_tensor(normalizer.std)
         step = 0
         in_keys = list(self.policy.in_keys)
+
+        def where(i: int) -> str:
+            return f"at step {step} of candidate {jobs[i].candidate} (seed {jobs[i].seed})"
+
+        def diverge(bad: torch.Tensor, what: str) -> None:
+            for i in torch.nonzero(bad).flatten().tolist():
+                diverged[i] = f"{self.task}: {what(i)} {where(i)}"
+            alive.masked_fill_(bad, False)
+
         while True:
             obs = td.get(key)
             x = obs.reshape(B, -1).double()
-            bad = alive & ~torch.isfinite(x).all(-1)
-            if bool(bad.any()):
-                i = int(torch.nonzero(bad)[0])
-                raise EvaluationError(f"{self.task}: non-finite observation at step {step} of candidate "
-                                      f"{jobs[i].candidate} (seed {jobs[i].seed})")
-            a = alive.to(x.dtype)[:, None]
-            obs_sum += x * a
-            obs_sumsq += x * x * a
+            finite = torch.isfinite(x).all(-1)
+            if step == 0:
+                if not bool(finite[alive].all()):
+                    i = int(torch.nonzero(alive & ~finite)[0])
+                    raise EvaluationError(f"{self.task}: non-finite observation at reset {where(i)}")
+                moments.restart(slice(None), x.numpy())
+            elif bool((alive & ~finite).any()):  # the last step blew these candidates up
+                diverge(alive & ~finite, lambda i: "non-finite observation")
+                if not bool(alive.any()):
+                    break
+            moments.add(slice(None), x.numpy(), alive.numpy())
             policy_td = td.select(*in_keys, strict=False)
+            if not bool(finite.all()):  # finished rows: any finite input will do, their steps are not used
+                x = torch.where(finite[:, None], x, torch.zeros_like(x))
+                policy_td.set(key, x.to(obs.dtype).reshape(obs.shape))
             if mean is not None:
                 policy_td.set(key, ((x - mean) / std).to(obs.dtype).reshape(obs.shape))
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 out = self._policy(params, policy_td, self._batched)
             action = out.get(self.env.action_key)
-            td.set(self.env.action_key, self._action_spec.project(action))
+            td.set(self.env.action_key, self._to_action(action))
             td, td_next = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             r = nxt.get(self.env.reward_key).reshape(B, -1).sum(-1).double()
             bad = alive & ~torch.isfinite(r)
             if bool(bad.any()):
-                i = int(torch.nonzero(bad)[0])
-                raise EvaluationError(f"{self.task}: non-finite reward {float(r[i])} at step {step} of candidate "
-                                      f"{jobs[i].candidate} (seed {jobs[i].seed})")
+                length += bad.long()  # the step was taken: it counts
+                diverge(bad, lambda i: f"non-finite reward {float(r[i])}")
             ret += torch.where(alive, r, torch.zeros_like(r))
             length += alive.long()
             done = nxt.get(self._done_key).reshape(B, -1).any(-1)
@@ -328,7 +414,13 @@ class _PopulationSearch(ABC):
             if not bool(alive.any()):
                 break
             td = td_next
-        return [(float(ret[i]), int(length[i]), obs_sum[i].numpy(), obs_sumsq[i].numpy()) for i in range(len(jobs))]
+        results = []
+        for i in range(len(jobs)):
+            raw, n = float(ret[i]), int(length[i])
+            if diverged[i] is None and not math.isfinite(raw):
+                diverged[i] = f"{self.task}: non-finite return {raw} of candidate {jobs[i].candidate} (seed {jobs[i].seed})"
+            results.append((raw, n, *moments.moments(i, n), diverged[i]))
+        return results
 
     def evaluate(self, population: Population, seeds: np.ndarray, normalizer: Normalizer | None = None,
                  reward_offset: float = 0.0) -> PopulationResult:
@@ -351,9 +443,9 @@ class _PopulationSearch(ABC):
                 pad = self.n_envs - len(chunk)
                 rows = np.concatenate([rows, np.repeat(rows[:1], pad, axis=0)])
                 chunk_seeds += [chunk_seeds[0]] * pad
-            for job, (raw, n, s, ss) in zip(chunk, self._rollout(rows, chunk_seeds, normalizer, chunk)):
-                results.append(JobResult(job, raw, raw + reward_offset * n, n, s, ss))
-        return assemble(results, n_cand, episodes, self.obs_dim)
+            for job, (raw, n, mean, var, diverged) in zip(chunk, self._rollout(rows, chunk_seeds, normalizer, chunk)):
+                results.append(JobResult(job, raw, raw + reward_offset * n, n, mean, var, diverged))
+        return assemble(results, n_cand, episodes, self.obs_dim, population)
 
     # -- training
 
@@ -364,7 +456,7 @@ class _PopulationSearch(ABC):
         info = self.searcher.tell(result)
         self.collected_frames += result.timesteps
         self._policy.write(self.solution)
-        info = {**info, "return_std": float(result.returns.std()),
+        info = {**info, "return_std": float(result.finite_returns.std()),
                 "episode_return_mean": float(result.episode_returns.mean()),
                 "episode_length_mean": float(result.lengths.mean()), "iteration": self.searcher.iteration}
         self.last_result = result
@@ -459,7 +551,10 @@ def _to_numpy(x):
 _COMMON_DOC = """
     :param policy: a ``TensorDictModule`` reading the observation and writing the env's
         action key (a deterministic module, or a ``ProbabilisticActor``, which acts with its
-        deterministic mode during the search); its trainable parameters, in
+        deterministic mode during the search). For a discrete action spec (``OneHot``, e.g.
+        CartPole, or ``Categorical``) it writes one score per action and the env gets their
+        argmax in the spec's encoding, as the SB3 classes act on a ``Discrete`` space (a
+        one-hot or index output is taken as it is); its trainable parameters, in
         ``named_parameters`` order, are the searched vector, and it holds the current
         solution after every iteration (so after :meth:`train` it is the trained policy)
     :param env: a TorchRL ``EnvBase``, unbatched or with one batch dimension; the population
