@@ -74,6 +74,19 @@ def test_a_stuck_worker_times_out_naming_worker_candidates_and_seeds_and_is_repl
         assert all(proc.is_alive() for proc, _ in pool._workers)  # replaced: the pool can go on
 
 
+def test_sb3_search_with_a_stuck_worker_raises_within_worker_timeout():
+    from pg_ext.sb3 import LSRS
+
+    model = LSRS("LinearPolicy", CountdownEnv(5), n_workers=2, envs_per_worker=1, worker_env=StuckFactory(stuck_at=3),
+                 worker_timeout=1.0, n_directions=2, seed=0)
+    began = time.monotonic()
+    with pytest.raises(EvaluationError, match=r"worker process \d \(pid \d+\) sent nothing within its time limit of 1 s"):
+        model.learn(100)
+    assert time.monotonic() - began < 30
+    with pytest.raises(ValueError, match="worker_timeout must be"):
+        LSRS("LinearPolicy", "lqr/dean", n_workers=2, worker_timeout=-1.0)
+
+
 def test_the_adaptive_time_limit_follows_the_slowest_population():
     head = LinearPolicyHead(2, 1)
     with ProcessPoolEvaluator(lambda: CountdownEnv(5), head, n_workers=1, envs_per_worker=1, start_method="fork") as pool:

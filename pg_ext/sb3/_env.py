@@ -52,6 +52,7 @@ def as_env(env):
 _OPTIONS = {
     "n_workers": Rule("int", low=0),
     "envs_per_worker": Rule("int", low=1),
+    "worker_timeout": Rule("float", low=0, low_open=True, optional=True),
     "zero_policy": Rule("bool"),
     "stats_window_size": Rule("int", low=1),
     "seed": Rule("int", low=0, high=2**32 - 1, optional=True),

@@ -65,6 +65,7 @@ from pg_ext.core.population import (
     Population,
     PopulationResult,
     ProcessPoolEvaluator,
+    StateMoments,
     assemble,
     make_jobs,
 )
@@ -133,21 +134,9 @@ class VecEnvEvaluator:
         pool_params = np.repeat(population.base[None, :], n, axis=0)  # idle sub-envs act with the base
         ret_raw = [0.0] * n
         ep_steps = [0] * n  # steps into each sub-env's current episode (job or not)
-        obs_sum = np.zeros((n, obs_dim))
-        obs_sumsq = np.zeros((n, obs_dim))
+        job_steps = [0] * n  # steps of the current job
+        moments = StateMoments(n, obs_dim)
         finished: list[JobResult] = []
-
-        def start(i: int) -> None:
-            if pending:
-                job = pending.pop()
-                job_of[i] = job
-                pool_params[i] = params[job.candidate]
-                ret_raw[i] = 0.0
-                obs_sum[i] = 0.0
-                obs_sumsq[i] = 0.0
-            else:
-                job_of[i] = None
-                pool_params[i] = population.base
 
         def where(i: int) -> str:
             job = job_of[i]
@@ -155,17 +144,46 @@ class VecEnvEvaluator:
             return (f"step {ep_steps[i]} of sub-env {i} ({what}); the VecEnv was seeded with {vec_seed} "
                     f"(sub-env i gets {vec_seed} + i) at the start of this population")
 
+        def start(i: int, first_obs: np.ndarray) -> None:
+            """Sub-env i, at the start of an episode, takes the next job, or idles with the base."""
+            if pending:
+                job = pending.pop()
+                job_of[i] = job
+                pool_params[i] = params[job.candidate]
+                ret_raw[i], job_steps[i] = 0.0, 0
+                if not np.isfinite(first_obs).all():  # no policy acted yet: the env's own fault
+                    raise EvaluationError(f"{self.task}: non-finite observation at reset, {where(i)}")
+                moments.restart(i, first_obs)
+            else:
+                job_of[i] = None
+                pool_params[i] = population.base
+
+        def finish(i: int, diverged: str | None = None) -> None:
+            """Record sub-env i's job; a diverged one leaves the sub-env idle until its episode ends."""
+            job, length = job_of[i], job_steps[i]
+            if diverged is None and not np.isfinite(ret_raw[i]):
+                diverged = f"{self.task}: non-finite return {ret_raw[i]} at {where(i)}"
+            mean, var = moments.moments(i, length)
+            finished.append(JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * length, length, mean, var,
+                                      diverged))
+            job_of[i] = None
+            pool_params[i] = population.base
+
+        x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
         for i in range(n):
-            start(i)
+            start(i, x[i])
         busy = [i for i in range(n) if job_of[i] is not None]
-        while busy:
-            x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
+        while busy or pending:
             finite = np.isfinite(x).all(axis=1)
-            if not finite.all():
-                raise EvaluationError(f"{self.task}: non-finite observation at {where(int(np.flatnonzero(~finite)[0]))}")
-            rows = slice(None) if len(busy) == n else busy
-            obs_sum[rows] += x[rows]
-            obs_sumsq[rows] += x[rows] * x[rows]
+            for i in busy:
+                if not finite[i]:  # the last step blew this candidate up
+                    finish(i, f"{self.task}: non-finite observation at {where(i)}")
+            busy = [i for i in busy if finite[i]]
+            if not finite.all():  # diverged or idle sub-envs: any finite input will do, their steps are not used
+                x = np.where(np.isfinite(x), x, 0.0)
+            if busy:
+                rows = slice(None) if len(busy) == n else busy
+                moments.add(rows, x[rows])
             if normalizer is not None:
                 x = (x - normalizer.mean) / normalizer.std
             actions = self.head.actions(pool_params, x)
@@ -175,28 +193,28 @@ class VecEnvEvaluator:
                 raise EvaluationError(f"{self.task}: vec_env.step failed: {err!r}; seed {vec_seed}") from err
             raw_rewards = self._original_reward.get_original_reward() if self._original_reward is not None else rewards
             raw_rewards = np.asarray(raw_rewards, dtype=np.float64).reshape(n)
-            ok = np.isfinite(raw_rewards)
-            if not ok.all():
-                i = int(np.flatnonzero(~ok)[0])
-                raise EvaluationError(f"{self.task}: non-finite reward {raw_rewards[i]} at {where(i)}")
+            x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
             for i in range(n):
+                if job_of[i] is not None:
+                    if np.isfinite(raw_rewards[i]):
+                        ret_raw[i] += float(raw_rewards[i])
+                        job_steps[i] += 1
+                    else:
+                        message = f"{self.task}: non-finite reward {raw_rewards[i]} at {where(i)}"
+                        job_steps[i] += 1  # the step was taken: it counts
+                        finish(i, message)
                 ep_steps[i] += 1
-                job = job_of[i]
-                if job is not None:
-                    ret_raw[i] += float(raw_rewards[i])
                 if dones[i]:
-                    if job is not None:
-                        length = ep_steps[i]
-                        finished.append(JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * length, length,
-                                                  obs_sum[i].copy(), obs_sumsq[i].copy()))
-                        start(i)
+                    if job_of[i] is not None:
+                        finish(i)
+                    start(i, x[i])  # the VecEnv has reset sub-env i: obs holds its first observation
                     ep_steps[i] = 0
             busy = [i for i in range(n) if job_of[i] is not None]
             if on_step is not None and not on_step(
                 {"n_envs": n, "actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
             ):
                 raise EvaluationStopped(len(finished))
-        return assemble(finished, n_cand, episodes, obs_dim)
+        return assemble(finished, n_cand, episodes, obs_dim, population)
 
 
 # ------------------------------------------------------------------------------------
@@ -245,6 +263,7 @@ class PopulationAlgorithm(BaseAlgorithm):
         n_workers: int,
         envs_per_worker: int,
         worker_env: str | Callable[[], gym.Env] | None,
+        worker_timeout: float | None,
         evaluation: str,
         zero_policy: bool,
         policy_kwargs: dict[str, Any] | None,
@@ -284,6 +303,7 @@ class PopulationAlgorithm(BaseAlgorithm):
         self.n_workers = n_workers
         self.envs_per_worker = envs_per_worker
         self.worker_env = worker_env
+        self.worker_timeout = worker_timeout
         self.evaluation = evaluation
         self.zero_policy = zero_policy
         self._searcher = None
@@ -480,7 +500,8 @@ class PopulationAlgorithm(BaseAlgorithm):
         task = self._task_name()
         pool = None
         if path == "processes":
-            pool = ProcessPoolEvaluator(self.worker_env, head, self.n_workers, self.envs_per_worker, task)
+            pool = ProcessPoolEvaluator(self.worker_env, head, self.n_workers, self.envs_per_worker, task,
+                                        timeout=self.worker_timeout, spaces=(self.observation_space, self.action_space))
             evaluator = pool
         elif path == "envs":
             evaluator = InProcessEvaluator(self.env.envs, head, task)
@@ -543,7 +564,8 @@ class PopulationAlgorithm(BaseAlgorithm):
         self._n_updates += 1
         self._sync_policy()
         self.logger.record("train/iteration", self._searcher.iteration)
-        self.logger.record("train/return_std", float(result.returns.std()))
+        self.logger.record("train/return_std", float(result.finite_returns.std()))
+        self.logger.record("train/diverged", info["diverged"])  # candidates whose rollout blew up
         self._record(info, result)
         return True
 

@@ -70,6 +70,9 @@ class LSRS(PopulationAlgorithm):
     :param envs_per_worker: envs each worker steps together
     :param worker_env: what the workers build their envs from: a task id, gymnasium id or
         picklable factory (default: ``env`` when it is an id)
+    :param worker_timeout: seconds a worker process may take for its share of one population
+        before it counts as stuck, is killed and the search raises ``EvaluationError`` naming
+        it; None: ``max(60, 10 x`` the slowest population so far``)``, 600 s for the first
     :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
         seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``
     :param zero_policy: start from theta = 0 (ARS) instead of the policy's initial weights
@@ -104,6 +107,7 @@ class LSRS(PopulationAlgorithm):
         n_workers: int = 1,
         envs_per_worker: int = 4,
         worker_env: str | Callable[[], gym.Env] | None = None,
+        worker_timeout: float | None = None,
         evaluation: str = "auto",
         zero_policy: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
@@ -117,6 +121,7 @@ class LSRS(PopulationAlgorithm):
         # invalid hyperparameters fail here, before any env is built: core's LSRSConfig checks each
         # (a schedule at its start value), _env.check_options the SB3 side's
         check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
+                      worker_timeout=worker_timeout,
                       zero_policy=zero_policy, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
         config = self._config(1.0, locals())
         noise_std = noise_std if callable(noise_std) else config.noise_std
@@ -124,7 +129,8 @@ class LSRS(PopulationAlgorithm):
         super().__init__(
             policy, env, learning_rate=step_size, episodes_per_candidate=config.episodes_per_candidate,
             normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
-            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env, evaluation=evaluation,
+            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env,
+            worker_timeout=worker_timeout, evaluation=evaluation,
             zero_policy=zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
         )
