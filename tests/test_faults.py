@@ -23,6 +23,7 @@ from pg_ext.core.population import (
     PopulationResult,
     ProcessPoolEvaluator,
     StateMoments,
+    WorkerTimeLimit,
     make_linear_head,
 )
 from pg_ext.core.normalization import RunningObservationStats
@@ -90,9 +91,9 @@ def test_sb3_search_with_a_stuck_worker_raises_within_worker_timeout():
 def test_the_adaptive_time_limit_follows_the_slowest_population():
     head = LinearPolicyHead(2, 1)
     with ProcessPoolEvaluator(lambda: CountdownEnv(5), head, n_workers=1, envs_per_worker=1, start_method="fork") as pool:
-        assert pool.time_limit() == ProcessPoolEvaluator.FIRST_TIMEOUT_S
+        assert pool.time_limit() == WorkerTimeLimit.FIRST_S
         pool.evaluate(Population(np.zeros(2), 0.1, 0, [Candidate()] * 2), 1, np.arange(2).reshape(2, 1))
-        assert pool.time_limit() == ProcessPoolEvaluator.MIN_TIMEOUT_S  # 10 x a fast population is under the floor
+        assert pool.time_limit() == WorkerTimeLimit.MIN_S  # 10 x a fast population is under the floor
     with pytest.raises(ValueError, match="timeout must be a positive number of seconds"):
         ProcessPoolEvaluator("classic/Pendulum-v1", head, timeout=-1)
 

@@ -782,6 +782,37 @@ def _worker_main(conn, env_factory, n_envs: int, head, task: str, parent_pid: in
         env.close()
 
 
+class WorkerTimeLimit:
+    """How long a worker may take for its share of one population before it counts as stuck.
+
+    A fixed number of seconds, or (None) adaptive: 600 s for the first population, then
+    10 x the slowest population so far, at least 60 s -- far above a healthy worker's
+    time, so only a worker that has stopped answering trips it.
+    """
+
+    FIRST_S = 600.0
+    MIN_S = 60.0
+    FACTOR = 10.0
+
+    def __init__(self, fixed: float | None = None):
+        if fixed is not None and not (isinstance(fixed, (int, float)) and math.isfinite(fixed) and fixed > 0):
+            raise ValueError(f"timeout must be a positive number of seconds or None (adaptive); got {fixed!r}")
+        self.fixed = fixed
+        self.slowest: float | None = None
+
+    def seconds(self) -> float:
+        """The limit for the next population."""
+        if self.fixed is not None:
+            return float(self.fixed)
+        if self.slowest is None:
+            return self.FIRST_S
+        return max(self.MIN_S, self.FACTOR * self.slowest)
+
+    def record(self, elapsed: float) -> None:
+        """A population took ``elapsed`` seconds."""
+        self.slowest = elapsed if self.slowest is None else max(self.slowest, elapsed)
+
+
 class ProcessPoolEvaluator:
     """Evaluate populations over ``n_workers`` persistent processes, each with its own envs.
 
@@ -801,16 +832,11 @@ class ProcessPoolEvaluator:
     :param task: a name for error messages (defaults to ``env_spec`` when it is a string)
     :param retry: rerun a failed worker's jobs once on a fresh worker before raising
     :param timeout: seconds a worker may take for its share of one population before it
-        counts as stuck (then it is killed and replaced). None: adaptive, ``max(60, 10 x``
-        the slowest population so far``)``, and 600 s for the first population
+        counts as stuck (then it is killed and replaced). None: adaptive (:class:`WorkerTimeLimit`)
     :param startup_timeout: seconds a worker may take to build its envs
     :param spaces: ``(observation_space, action_space)`` of the algorithm's env; a worker
         whose env has other spaces is refused at start-up, naming what differs
     """
-
-    FIRST_TIMEOUT_S = 600.0
-    MIN_TIMEOUT_S = 60.0
-    TIMEOUT_FACTOR = 10.0
 
     def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
                  retry: bool = False, start_method: str = "spawn", timeout: float | None = None,
@@ -819,19 +845,17 @@ class ProcessPoolEvaluator:
 
         if isinstance(n_workers, bool) or not isinstance(n_workers, (int, np.integer)) or n_workers < 1:
             raise ValueError(f"n_workers must be an integer >= 1; got {n_workers!r}")
-        for name, value in (("timeout", timeout), ("startup_timeout", startup_timeout)):
-            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number of seconds (or None for timeout); got {value!r}")
+        self._limit = WorkerTimeLimit(timeout)
+        if not (isinstance(startup_timeout, (int, float)) and math.isfinite(startup_timeout) and startup_timeout > 0):
+            raise ValueError(f"startup_timeout must be a positive number of seconds; got {startup_timeout!r}")
         self._factory = _env_factory(env_spec)
         self.head = head
         self.n_workers = int(n_workers)
         self.envs_per_worker = envs_per_worker
         self.task = task or (env_spec if isinstance(env_spec, str) else getattr(env_spec, "__name__", "env"))
         self.retry = retry
-        self.timeout = timeout
         self.startup_timeout = float(startup_timeout)
         self.spaces = spaces
-        self._slowest: float | None = None
         self._ctx = mp.get_context(start_method)
         self._workers: list = [self._start() for _ in range(self.n_workers)]
         try:
@@ -881,11 +905,7 @@ class ProcessPoolEvaluator:
 
     def time_limit(self) -> float:
         """Seconds each worker gets for its share of the next population (see ``timeout``)."""
-        if self.timeout is not None:
-            return float(self.timeout)
-        if self._slowest is None:
-            return self.FIRST_TIMEOUT_S
-        return max(self.MIN_TIMEOUT_S, self.TIMEOUT_FACTOR * self._slowest)
+        return self._limit.seconds()
 
     def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
                  reward_offset: float = 0.0, max_episode_steps: int | None = None) -> PopulationResult:
@@ -909,8 +929,7 @@ class ProcessPoolEvaluator:
                 with contextlib.suppress(Exception):  # a worker that cannot restart reports itself next time
                     self._replace(w)
             raise
-        elapsed = time.monotonic() - began
-        self._slowest = elapsed if self._slowest is None else max(self._slowest, elapsed)
+        self._limit.record(time.monotonic() - began)
         return assemble(results, n_cand, episodes, population_obs_dim(self.head, results), population)
 
     def _send(self, w: int, item: WorkItem) -> None:

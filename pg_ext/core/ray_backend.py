@@ -10,7 +10,6 @@ The noise needs no object-store table: directions are counter-based (see
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -22,7 +21,7 @@ from .population import (
     Normalizer,
     Population,
     PopulationResult,
-    ProcessPoolEvaluator,
+    WorkerTimeLimit,
     WorkItem,
     _env_factory,
     assemble,
@@ -68,8 +67,8 @@ class RayEvaluator:
         ``{"num_cpus": 2}`` for a local cluster, ``{"address": "auto"}`` to join one); a Ray
         started here is shut down by :meth:`close`
     :param timeout: seconds an actor may take for its share of one population before it
-        counts as stuck and is killed; None: adaptive, as for
-        :class:`~pg_ext.core.population.ProcessPoolEvaluator`
+        counts as stuck and is killed; None: adaptive
+        (:class:`~pg_ext.core.population.WorkerTimeLimit`)
 
     The actors are owned by this driver process: Ray ends them when it ends, killed or not.
     """
@@ -79,10 +78,7 @@ class RayEvaluator:
         ray = _require_ray()
         if n_workers < 1:
             raise ValueError(f"n_workers must be >= 1; got {n_workers}")
-        if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
-            raise ValueError(f"timeout must be a positive number of seconds or None; got {timeout!r}")
-        self.timeout = timeout
-        self._slowest: float | None = None
+        self._limit = WorkerTimeLimit(timeout)
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             ray.init(**{"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})})
@@ -110,17 +106,12 @@ class RayEvaluator:
         results: list[JobResult] = []
         for w, future in futures.items():
             results.extend(self._collect(ray, w, items[w], future, began + self.time_limit()))
-        elapsed = time.monotonic() - began
-        self._slowest = elapsed if self._slowest is None else max(self._slowest, elapsed)
+        self._limit.record(time.monotonic() - began)
         return assemble(results, n_cand, episodes, population_obs_dim(self.head, results), population)
 
     def time_limit(self) -> float:
         """Seconds each actor gets for its share of the next population (see ``timeout``)."""
-        if self.timeout is not None:
-            return float(self.timeout)
-        if self._slowest is None:
-            return ProcessPoolEvaluator.FIRST_TIMEOUT_S
-        return max(ProcessPoolEvaluator.MIN_TIMEOUT_S, ProcessPoolEvaluator.TIMEOUT_FACTOR * self._slowest)
+        return self._limit.seconds()
 
     def _collect(self, ray, w: int, item: WorkItem, future, deadline: float) -> list[JobResult]:
         try:

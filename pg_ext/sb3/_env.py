@@ -174,3 +174,40 @@ def check_saved_algorithm(cls, path, custom_objects: dict[str, Any] | None = Non
         f"{cls.__name__}.load: {path} was saved by {saver} (a pg_ext {algorithm} model), not by {expected}; "
         f"load it with {algorithm}.load"
     )
+
+
+class TaskIdsAndSavedBy:
+    """What every pg_ext SB3 algorithm adds to SB3's ``set_env``, ``load`` and ``save`` (a mixin before the SB3 base).
+
+    ``set_env`` and ``load`` take a pg_ext task id or gymnasium id wherever the constructor
+    does; ``save`` records the algorithm's name, and ``load`` refuses another algorithm's
+    file naming the one that saved it (:func:`check_saved_algorithm`).
+    """
+
+    def set_env(self, env, force_reset: bool = True) -> None:
+        """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
+        env = self._wrap_env(as_env(env), self.verbose)
+        check_spaces(type(self).__name__, env.observation_space, env.action_space)
+        super().set_env(env, force_reset=force_reset)
+
+    @classmethod
+    def load(cls, path, env=None, device="auto", custom_objects=None, print_system_info: bool = False,
+             force_reset: bool = True, **kwargs):
+        """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``.
+
+        A file saved by another pg_ext algorithm (a QVAC file given to ``PG.load``, an LSRS
+        file given to ``CEM.load``) raises ``ValueError`` naming the algorithm that saved it.
+        """
+        check_saved_algorithm(cls, path, custom_objects)
+        model = super().load(path, env=as_env(env), device=device, custom_objects=custom_objects,
+                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        model.__dict__.pop(SAVED_BY, None)
+        return model
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, with the name of the algorithm, which ``load`` checks."""
+        setattr(self, SAVED_BY, saved_by(self))
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self.__dict__.pop(SAVED_BY, None)

@@ -70,7 +70,7 @@ from pg_ext.core.population import (
     make_jobs,
 )
 
-from ._env import SAVED_BY, as_env, attach_env, check_saved_algorithm, check_spaces, saved_by
+from ._env import TaskIdsAndSavedBy, attach_env, check_spaces
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 
 EVALUATION_MODES = ("auto", "envs", "vec_env")
@@ -240,7 +240,7 @@ class _TimestepProgressBar(ProgressBarCallback):
 # ------------------------------------------------------------------------------------
 
 
-class PopulationAlgorithm(BaseAlgorithm):
+class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
     """Base of :class:`pg_ext.sb3.CEM` and :class:`pg_ext.sb3.LSRS`: an ask/tell searcher on SB3 envs.
 
     Subclasses build their searcher (:meth:`_make_searcher`), name the current solution
@@ -335,27 +335,14 @@ class PopulationAlgorithm(BaseAlgorithm):
                     "use normalize_observations=True (ARS's state normalisation) or n_workers=1"
                 )
 
-    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
-        """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
-        env = self._wrap_env(as_env(env), self.verbose)
-        check_spaces(type(self).__name__, env.observation_space, env.action_space)
-        super().set_env(env, force_reset=force_reset)
-
     @classmethod
     def load(cls, path, env: GymEnv | str | None = None, device: th.device | str = "auto", custom_objects=None,
              print_system_info: bool = False, force_reset: bool = True, **kwargs):
-        """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``; the search state comes back too.
-
-        A file saved by another pg_ext algorithm (an LSRS file given to ``CEM.load``, a PG
-        file) raises ``ValueError`` naming the algorithm that saved it.
-        """
-        check_saved_algorithm(cls, path, custom_objects)
-        env_id = env if isinstance(env, str) else None
-        model = super().load(path, env=as_env(env), device=device, custom_objects=custom_objects,
+        """SB3's ``load`` (task and gymnasium ids too, another algorithm's file refused); the search state comes back."""
+        model = super().load(path, env=env, device=device, custom_objects=custom_objects,
                              print_system_info=print_system_info, force_reset=force_reset, **kwargs)
-        model.__dict__.pop(SAVED_BY, None)
-        if env_id is not None and model.worker_env is None:
-            model.worker_env = env_id  # workers build their envs from the id, as in the constructor
+        if isinstance(env, str) and model.worker_env is None:
+            model.worker_env = env  # workers build their envs from the id, as in the constructor
         return model
 
     def _task_name(self) -> str:
@@ -440,12 +427,10 @@ class PopulationAlgorithm(BaseAlgorithm):
         """SB3's ``save``; the searcher's state (theta or mean and std, iteration, observation statistics) goes with it,
         and the name of the algorithm, which ``load`` checks."""
         self._search_state = self._searcher.state_dict()
-        setattr(self, SAVED_BY, saved_by(self))
         try:
             super().save(path, exclude=exclude, include=include)
         finally:
             self._search_state = None
-            self.__dict__.pop(SAVED_BY, None)
 
     # ---- learning --------------------------------------------------------------------
 

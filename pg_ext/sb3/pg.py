@@ -71,7 +71,7 @@ from pg_ext.core.score import (
 )
 from pg_ext.core.validation import PG_RETURNS, validate_pg_hyperparameters
 
-from ._env import SAVED_BY, as_env, attach_env, check_options, check_saved_algorithm, check_spaces, saved_by
+from ._env import TaskIdsAndSavedBy, attach_env, check_options, check_spaces
 from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 
 __all__ = ["PG", "EpisodicOnPolicyAlgorithm", "EpisodeBuffer", "Segment", "TorchRNG"]
@@ -215,7 +215,7 @@ class EpisodeBuffer:
 # --------------------------------------------------------------------------- base algorithm
 
 
-class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
+class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
     """An ``OnPolicyAlgorithm`` that collects whole episodes (see the module docstring) and
     trains a stochastic actor (:class:`pg_ext.sb3.ac_policies.ActorPolicy`).
 
@@ -321,34 +321,6 @@ class EpisodicOnPolicyAlgorithm(OnPolicyAlgorithm):
     def _attach_env(self, env: GymEnv | str) -> None:
         """What ``BaseAlgorithm.__init__`` does with an env, less its finite-bounds assertion."""
         attach_env(self, env)
-
-    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
-        """Set the env to learn on (a VecEnv, a gymnasium env, or a task / gymnasium id), as SB3's ``set_env``."""
-        env = self._wrap_env(as_env(env), self.verbose)
-        check_spaces(type(self).__name__, env.observation_space, env.action_space)
-        super().set_env(env, force_reset=force_reset)
-
-    @classmethod
-    def load(cls, path, env: GymEnv | str | None = None, device: th.device | str = "auto", custom_objects=None,
-             print_system_info: bool = False, force_reset: bool = True, **kwargs):
-        """SB3's ``load``, also accepting a pg_ext task id or gymnasium id as ``env``.
-
-        A file saved by another pg_ext algorithm (a QVAC file given to ``PG.load``, an LSRS
-        file) raises ``ValueError`` naming the algorithm that saved it.
-        """
-        check_saved_algorithm(cls, path, custom_objects)
-        model = super().load(path, env=as_env(env), device=device, custom_objects=custom_objects,
-                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
-        model.__dict__.pop(SAVED_BY, None)
-        return model
-
-    def save(self, path, exclude=None, include=None) -> None:
-        """SB3's ``save``, with the name of the algorithm, which ``load`` checks."""
-        setattr(self, SAVED_BY, saved_by(self))
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            self.__dict__.pop(SAVED_BY, None)
 
     def _setup_model(self) -> None:
         check_spaces(type(self).__name__, self.observation_space, self.action_space)
