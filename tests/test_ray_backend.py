@@ -57,3 +57,15 @@ def test_dead_actor_is_named_and_retry_recovers(local_ray, tmp_path):
     with RayEvaluator(DieOnceFactory(str(marker)), head, n_workers=1, envs_per_worker=1, retry=True) as evaluator:
         result = evaluator.evaluate(pop, 1, seeds)
     assert (result.lengths == 5).all()
+
+
+def test_a_stuck_actor_times_out_naming_it_its_candidates_and_seeds(local_ray):
+    from helpers_envs import StuckFactory
+
+    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * 2)
+    with RayEvaluator(StuckFactory(stuck_at=2), LinearPolicyHead(2, 1), n_workers=1, envs_per_worker=1, task="stuck",
+                      timeout=2.0) as evaluator:
+        with pytest.raises(EvaluationError, match=r"stuck: Ray actor 0 sent nothing within its time limit of 2 s "
+                                                  r"\(stuck env\?\); it was killed; candidates \[0, 1\] with env "
+                                                  r"seeds \[5, 6\]"):
+            evaluator.evaluate(pop, 1, np.array([[5], [6]]))
