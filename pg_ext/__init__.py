@@ -4,13 +4,5 @@
 suite, ``pg_ext.sb3`` and ``pg_ext.torchrl`` the framework glue.
 """
 
-from pkgutil import extend_path
-
-# ``pg_ext.envs`` lives in the repository's top-level ``envs/`` folder and is installed into
-# the package (pyproject's package-dir). From the root of a clone, ``python -m ...`` finds
-# this source ``pg_ext/`` first, which has no ``envs``; extending the package path to every
-# ``pg_ext`` on sys.path lets the installed copy provide it. With an editable install, or
-# from any other folder, this changes nothing.
-__path__ = extend_path(__path__, __name__)
-
+# The one place the version is written: pyproject.toml reads it ([tool.setuptools.dynamic]).
 __version__ = "0.1.0"
