@@ -589,7 +589,7 @@ def test_lsrs_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
     1.069 x optimal in 4-7 s (seeds 1-3 reach 1.01-1.04 by 20 populations)."""
     policy, lin = _linear_policy()
     lsrs = LSRS(policy, lqr32, n_directions=16, n_top=8, noise_std=0.01, step_size=0.005, common_random_numbers=True,
-                seed=0, progress_bar=False)
+                normalize_observations=False, seed=0, progress_bar=False)
     assert _cost(lin) > 5 * OPTIMAL_COST
     out = lsrs.train(48_000)
     assert out is policy and lsrs.collected_frames == 48_000
@@ -605,7 +605,8 @@ def test_cem_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
     seeds 1-3: 1.034, 1.025, 1.014), 15 s on a loaded 2-core machine."""
     policy, lin = _linear_policy()
     cem = CEM(policy, lqr32, population_size=16, init_std=0.03, elite=0.25, extra_noise=1e-5,
-              extra_noise_decay=1e-7, common_random_numbers=True, seed=0, progress_bar=False)
+              extra_noise_decay=1e-7, common_random_numbers=True, normalize_observations=False, seed=0,
+              progress_bar=False)
     cem.train(96_000)
     assert _cost(lin) < 1.10 * OPTIMAL_COST
     np.testing.assert_allclose(lin.weight.detach().double().numpy().ravel(), cem.searcher.mean, rtol=1e-6)
@@ -642,9 +643,11 @@ def test_the_population_is_a_batch_dimension_and_gives_what_one_env_gives():
     policy, lin = _linear_policy()
     with torch.no_grad():
         lin.weight.copy_(torch.as_tensor(DEAN.optimal_gain()) * 0.5)
+    # zero_policy=False: the search starts at the policy's gain (the default, zero_policy=True, would zero it)
     batched = CEM(policy, make_batched_env("lqr/dean", 8), population_size=8, init_std=0.05, seed=1,
-                  progress_bar=False)
-    single = CEM(policy, make_torchrl_env("lqr/dean"), population_size=8, init_std=0.05, seed=1, progress_bar=False)
+                  zero_policy=False, progress_bar=False)
+    single = CEM(policy, make_torchrl_env("lqr/dean"), population_size=8, init_std=0.05, seed=1, zero_policy=False,
+                 progress_bar=False)
     population, seeds = batched.searcher.ask()
     r_batched = batched.evaluate(population, seeds)
     r_single = single.evaluate(population, seeds)

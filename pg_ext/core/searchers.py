@@ -67,7 +67,15 @@ class _ObservationNormalization:
 
 @dataclass
 class LSRSConfig:
-    """Hyperparameters of least-squares random search; see :class:`LSRSSearcher`."""
+    """Hyperparameters of least-squares random search; see :class:`LSRSSearcher`.
+
+    The defaults are defined here once: the SB3 class (:class:`pg_ext.sb3.LSRS`) and the
+    TorchRL one (:class:`pg_ext.torchrl.LSRS`) take theirs from these fields
+    (``n_directions: int = LSRSConfig.n_directions``), so with the same seed both run the
+    same search. ``zero_policy`` is read by the faces when they build the searcher: the
+    search starts at theta = 0 (as ARS does) rather than at the policy's initial
+    parameters.
+    """
 
     n_directions: int = 8
     noise_std: float = 0.03
@@ -81,6 +89,7 @@ class LSRSConfig:
     common_random_numbers: bool = False
     episodes_per_candidate: int = 1
     reward_offset: float = 0.0
+    zero_policy: bool = True
 
     def __post_init__(self) -> None:
         # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
@@ -99,6 +108,7 @@ class LSRSConfig:
         self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
         self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
         self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
+        self.zero_policy = check_bool("zero_policy", self.zero_policy, owner=owner)
         if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
             raise ValueError(f"{owner}: the ARS update needs antithetic pairs; use update='least_squares' for one-sided "
                              "(8.6)")
@@ -273,7 +283,11 @@ class _CoordinatePopulation(Population):
 
 @dataclass
 class CEMConfig:
-    """Hyperparameters of the cross-entropy method; see :class:`CEMSearcher`."""
+    """Hyperparameters of the cross-entropy method; see :class:`CEMSearcher`.
+
+    As for :class:`LSRSConfig`, the defaults live here once and the SB3 and TorchRL
+    classes take theirs from these fields; ``zero_policy`` starts the mean at 0.
+    """
 
     population_size: int = 16
     init_std: float = 0.5
@@ -285,6 +299,7 @@ class CEMConfig:
     common_random_numbers: bool = False
     episodes_per_candidate: int = 1
     reward_offset: float = 0.0
+    zero_policy: bool = True
 
     def __post_init__(self) -> None:
         # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
@@ -313,6 +328,7 @@ class CEMConfig:
         self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
         self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
         self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
+        self.zero_policy = check_bool("zero_policy", self.zero_policy, owner=owner)
 
 
 class CEMSearcher:

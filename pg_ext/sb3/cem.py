@@ -41,6 +41,11 @@ class CEM(PopulationAlgorithm):
     populations on SB3 envs (see :mod:`pg_ext.sb3._population_glue` for which evaluation
     path is used when). Between iterations the policy holds the mean.
 
+    The method's hyperparameters (``population_size`` to ``reward_offset``, and
+    ``zero_policy``) and their defaults are :class:`pg_ext.core.searchers.CEMConfig`'s,
+    checked there; the TorchRL class :class:`pg_ext.torchrl.CEM` takes the same ones with
+    the same defaults, so with the same seed both give the same mean after every iteration.
+
     :param policy: the policy: ``"LinearPolicy"``, ``"MlpPolicy"`` or a
         :class:`pg_ext.sb3.policies.SearchPolicy` subclass
     :param env: the env to learn on: a VecEnv, a gymnasium env, or a pg_ext task id
@@ -88,22 +93,24 @@ class CEM(PopulationAlgorithm):
         self,
         policy: str | type[SearchPolicy],
         env: GymEnv | str | None,
-        population_size: int = 16,
-        elite: str | float = 0.25,
-        init_std: float = 0.5,
-        extra_noise: float = 0.0,
-        extra_noise_decay: float = 0.0,
-        extra_noise_schedule: str = "linear",
-        common_random_numbers: bool = False,
-        episodes_per_candidate: int = 1,
-        normalize_observations: bool = True,
-        reward_offset: float = 0.0,
+        # the method's hyperparameters: their defaults are core's CEMConfig's (shared with pg_ext.torchrl.CEM)
+        population_size: int = CEMConfig.population_size,
+        elite: str | float = CEMConfig.elite,
+        init_std: float = CEMConfig.init_std,
+        extra_noise: float = CEMConfig.extra_noise,
+        extra_noise_decay: float = CEMConfig.extra_noise_decay,
+        extra_noise_schedule: str = CEMConfig.extra_noise_schedule,
+        common_random_numbers: bool = CEMConfig.common_random_numbers,
+        episodes_per_candidate: int = CEMConfig.episodes_per_candidate,
+        normalize_observations: bool = CEMConfig.normalize_observations,
+        reward_offset: float = CEMConfig.reward_offset,
+        # SB3's side: how the populations are evaluated
         n_workers: int = 1,
         envs_per_worker: int = 4,
         worker_env: str | Callable[[], gym.Env] | None = None,
         worker_timeout: float | None = None,
         evaluation: str = "auto",
-        zero_policy: bool = True,
+        zero_policy: bool = CEMConfig.zero_policy,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -115,15 +122,14 @@ class CEM(PopulationAlgorithm):
         # invalid hyperparameters fail here, before any env is built: core's CEMConfig checks each,
         # _env.check_options the SB3 side's
         check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
-                      worker_timeout=worker_timeout,
-                      zero_policy=zero_policy, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
+                      worker_timeout=worker_timeout, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
         config = self._config(locals())
         super().__init__(
             policy, env, learning_rate=0.0, episodes_per_candidate=config.episodes_per_candidate,
             normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
             n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env,
             worker_timeout=worker_timeout, evaluation=evaluation,
-            zero_policy=zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            zero_policy=config.zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
         )
         self.population_size = config.population_size

@@ -37,6 +37,11 @@ class LSRS(PopulationAlgorithm):
     With ``LinearPolicy`` and ``normalize_observations=False``, theta is the gain matrix
     ``W.ravel()`` of u = W x.
 
+    The method's hyperparameters (``n_directions`` to ``reward_offset``, and ``zero_policy``)
+    and their defaults are :class:`pg_ext.core.searchers.LSRSConfig`'s, checked there; the
+    TorchRL class :class:`pg_ext.torchrl.LSRS` takes the same ones with the same defaults,
+    so with the same seed both give the same parameters after every iteration.
+
     :param policy: the policy: ``"LinearPolicy"``, ``"MlpPolicy"`` or a
         :class:`pg_ext.sb3.policies.SearchPolicy` subclass
     :param env: the env to learn on: a VecEnv, a gymnasium env, or a pg_ext task id
@@ -92,24 +97,26 @@ class LSRS(PopulationAlgorithm):
         self,
         policy: str | type[SearchPolicy],
         env: GymEnv | str | None,
-        n_directions: int = 8,
-        n_top: int | None = None,
-        noise_std: float | Schedule = 0.03,
-        step_size: float | Schedule = 0.02,
-        antithetic: bool = True,
-        directions: str = "gaussian",
-        update: str = "ars",
-        scale_by_return_std: bool = True,
-        common_random_numbers: bool = False,
-        episodes_per_candidate: int = 1,
-        normalize_observations: bool = True,
-        reward_offset: float = 0.0,
+        # the method's hyperparameters: their defaults are core's LSRSConfig's (shared with pg_ext.torchrl.LSRS)
+        n_directions: int = LSRSConfig.n_directions,
+        n_top: int | None = LSRSConfig.n_top,
+        noise_std: float | Schedule = LSRSConfig.noise_std,
+        step_size: float | Schedule = LSRSConfig.step_size,
+        antithetic: bool = LSRSConfig.antithetic,
+        directions: str = LSRSConfig.directions,
+        update: str = LSRSConfig.update,
+        scale_by_return_std: bool = LSRSConfig.scale_by_return_std,
+        common_random_numbers: bool = LSRSConfig.common_random_numbers,
+        episodes_per_candidate: int = LSRSConfig.episodes_per_candidate,
+        normalize_observations: bool = LSRSConfig.normalize_observations,
+        reward_offset: float = LSRSConfig.reward_offset,
+        # SB3's side: how the populations are evaluated
         n_workers: int = 1,
         envs_per_worker: int = 4,
         worker_env: str | Callable[[], gym.Env] | None = None,
         worker_timeout: float | None = None,
         evaluation: str = "auto",
-        zero_policy: bool = True,
+        zero_policy: bool = LSRSConfig.zero_policy,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -121,8 +128,7 @@ class LSRS(PopulationAlgorithm):
         # invalid hyperparameters fail here, before any env is built: core's LSRSConfig checks each
         # (a schedule at its start value), _env.check_options the SB3 side's
         check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
-                      worker_timeout=worker_timeout,
-                      zero_policy=zero_policy, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
+                      worker_timeout=worker_timeout, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
         config = self._config(1.0, locals())
         noise_std = noise_std if callable(noise_std) else config.noise_std
         step_size = step_size if callable(step_size) else config.step_size
@@ -131,7 +137,7 @@ class LSRS(PopulationAlgorithm):
             normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
             n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env,
             worker_timeout=worker_timeout, evaluation=evaluation,
-            zero_policy=zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            zero_policy=config.zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
         )
         self.n_directions = config.n_directions
