@@ -21,6 +21,7 @@ from torchrl.envs import RewardScaling, Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, OneHotCategorical, ProbabilisticActor, TanhNormal, ValueOperator
 
+from pg_ext.core.configs import PG_DEFAULTS
 from pg_ext.core.critics import advantage, consistency_penalty, q_td_loss, v_td_loss
 from pg_ext.core.population import EvaluationError
 from pg_ext.core.score import TrajectoryBatch, make_log_prob_fn, policy_gradient, policy_parameters
@@ -144,7 +145,7 @@ def test_pg_gradient_equals_the_core_estimator(baseline, form):
     values = critic(td.clone())["state_value"].squeeze(-1).detach() if critic is not None else None
     batch = TrajectoryBatch(td["observation"], td["action"], td["next", "reward"].squeeze(-1), mask, values)
     ref = policy_gradient(make_log_prob_fn(head), policy_parameters(head), batch, baseline=baseline, form=form,
-                          gamma=0.9)
+                          gamma=0.9, state_discount=loss.state_discount)
     torch.testing.assert_close(-_grads(net), ref.grad, rtol=1e-5, atol=1e-6)
     # the value is -J-hat, the mean discounted return
     R = (td["next", "reward"].squeeze(-1) * mask * 0.9 ** torch.arange(9)).sum(-1).mean()
@@ -171,7 +172,9 @@ def test_pg_gradient_with_a_discrete_actor_equals_the_core_estimator():
 
     head = Head()
     batch = TrajectoryBatch(td["observation"], td["action"], td["next", "reward"].squeeze(-1))
-    ref = policy_gradient(make_log_prob_fn(head), policy_parameters(head), batch, baseline="optimal", gamma=0.99)
+    # PGLoss's defaults are core's PGConfig's (the SB3 PG's): the reward-to-go, no gamma^k state discount
+    ref = policy_gradient(make_log_prob_fn(head), policy_parameters(head), batch, baseline="optimal", gamma=0.99,
+                          form=PG_DEFAULTS.form, state_discount=PG_DEFAULTS.state_discount)
     torch.testing.assert_close(-_grads(logits), ref.grad, rtol=1e-5, atol=1e-6)
 
 
@@ -329,7 +332,9 @@ def test_qvac_losses_are_the_core_ones():
             p.fill_(0.0)
     a = advantage(QM(), VM(), obs, act).detach()
     logp = Normal(lin(obs), 1.0).log_prob(act).sum(-1)
-    torch.testing.assert_close(loss.actor_loss(td)["loss_objective"], -(logp * a)[mask].mean(), rtol=1e-5, atol=1e-6)
+    # summed over each segment, averaged over the segments (one episode per row here: the rows)
+    torch.testing.assert_close(loss.actor_loss(td)["loss_objective"], -(logp * a)[mask].sum() / td.shape[0],
+                               rtol=1e-5, atol=1e-6)
 
 
 def test_qvac_set_keys_renames_are_honoured():
@@ -337,13 +342,13 @@ def test_qvac_set_keys_renames_are_honoured():
     torch.manual_seed(2)  # as _qvalue()
     q = ValueOperator(MLP(in_features=D_OBS + D_ACT, out_features=1, num_cells=[8]), in_keys=["observation", "act"],
                       out_keys=["qq"])
-    loss = QVACLoss(actor, q, _value(out_key="vv"))
+    loss = QVACLoss(actor, q, _value(out_key="vv"), consistency_coeff=0.1)
     loss.set_keys(state_action_value="qq", value="vv", reward="rew", terminated="term", done="fin")
     td = _batch(keys={"action": "act", "reward": "rew", "terminated": "term", "done": "fin"})
     torch.manual_seed(5)
     out = loss(td)
     actor2, _ = _actor()
-    ref_loss = QVACLoss(actor2, _qvalue(), _value())
+    ref_loss = QVACLoss(actor2, _qvalue(), _value(), consistency_coeff=0.1)
     torch.manual_seed(5)  # the same sampled next actions and consistency samples
     ref = ref_loss(_batch())
     for key in ("loss_objective", "loss_qvalue", "loss_value", "loss_consistency"):
@@ -409,13 +414,15 @@ def test_qvac_minibatch_critic_losses_are_means_over_the_transitions():
 
 @pytest.mark.parametrize("normalize", [False, True])
 def test_qvac_surrogate_first_step_is_the_gradient_of_8_17(normalize):
-    """At the sampling parameters the clipped surrogate's gradient is actor_loss's, (8.17)'s estimate."""
+    """At the sampling parameters the clipped surrogate's gradient is actor_loss's, (8.17)'s estimate, up to
+    the scale: the surrogate averages over steps, actor_loss over segments (as the SB3 QVAC's do)."""
     actor, _ = _actor()
     loss = QVACLoss(actor, _qvalue(), _value(), normalize_advantage=normalize, clip_epsilon=0.2)
     td = _batch(lengths=[9, 5, 9, 9, 2, 9])
     _zero(actor)
     loss.actor_loss(td)["loss_objective"].backward()
-    reference = _grads(actor)
+    n_segments, n_steps = td.shape[0], int(td["collector", "mask"].sum())  # one episode per row
+    reference = _grads(actor) * n_segments / n_steps
     flat = loss.add_advantage(loss.transitions(td))
     _zero(actor)
     out = loss.surrogate_loss(flat)
@@ -853,7 +860,8 @@ def test_qvac_trainer_improves_on_cartpole_swingup():
     t = time.perf_counter()
     trainer = QVACTrainer.from_env(env, actor=actor, qvalue=q, value=v, total_frames=48_000, frames_per_batch=1024,
                                    actor_learning_rate=1e-3, critic_learning_rate=3e-3, critic_steps=10,
-                                   loss_kwargs={"gamma": 0.99, "normalize_advantage": True, "consistency_samples": 2},
+                                   loss_kwargs={"gamma": 0.99, "normalize_advantage": True, "consistency_coeff": 0.1,
+                                                "consistency_samples": 2},
                                    progress_bar=False, seed=0)
     trainer.register_op("pre_steps_log", lambda batch: rewards.append(float(batch["next", "reward"].mean()) * 1000))
     trainer.train()

@@ -43,6 +43,7 @@ __all__ = [
     "make_q_critic",
     "make_v_critic",
     "advantage_actor_loss",
+    "segment_ends",
     "clipped_surrogate_loss",
     "importance_ratio",
     "q_target_loss",
@@ -469,20 +470,42 @@ def advantage_moments(advantages: torch.Tensor, mask: torch.Tensor | None = None
     return mean, std
 
 
+def segment_ends(done: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The last step of every segment of rows ``(n, T)`` of consecutive steps, as a bool ``(n, T)``.
+
+    A segment is one episode's stretch within a row: it ends where the episode ends
+    (``done``: a termination or a time limit) or where the row's valid steps stop (the end
+    of the rollout, or padding; ``mask``'s valid steps are a prefix of each row). These are
+    the transitions whose next action u_{k+1} of (8.14) is not in the batch, and their count
+    is the number of trajectories n that (8.11) and (8.17) average over.
+    """
+    valid = torch.ones_like(done, dtype=torch.bool) if mask is None else mask.to(torch.bool)
+    last_valid = valid & ~torch.cat([valid[:, 1:], torch.zeros_like(valid[:, :1])], dim=1)
+    return valid & (done.to(torch.bool) | last_valid)
+
+
 def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask: torch.Tensor | None = None,
-                         normalize: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The actor's surrogate of (8.17): -(1/N) sum over valid steps of a(x, u) log u_theta(u | x).
+                         normalize: bool = False, *, ends: torch.Tensor | None = None
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The actor's surrogate of (8.17): -(1/n) sum over valid steps of a(x, u) log u_theta(u | x).
 
     Its gradient is minus the sample estimate of (8.17), E_x E_u[a(x, u) grad log u_theta],
     so a minimiser ascends J. The advantages are treated as constants (detached): the
     critics are fitted by their own losses, not by the actor's. With ``normalize`` they
     are divided by their std over the valid steps (a step-size choice, not part of (8.17)).
 
+    The scale n: with ``ends`` (the :func:`segment_ends` of the batch) the number of
+    segments, so each segment's steps are summed and the segments averaged, the scale of
+    (8.11) and of the SB3 QVAC's single step (sum_k a_k grad log u_theta per segment, mean
+    over segments); both QVACs use it. Without, the number of valid steps N (a mean over
+    steps, the scale of PPO's surrogate). The two differ by the mean segment length: the
+    same direction, but a gradient-norm clip or plain SGD sees the difference.
+
     :return: ``(loss, advantage mean, advantage std)`` over the valid steps.
     """
     advantages = advantages.detach()
     valid = torch.ones_like(advantages, dtype=torch.bool) if mask is None else mask.to(torch.bool)
-    count = valid.to(advantages.dtype).sum().clamp(min=1)
+    count = (valid if ends is None else ends.to(torch.bool) & valid).to(advantages.dtype).sum().clamp(min=1)
     mean, std = advantage_moments(advantages, valid)
     if normalize:
         advantages = advantages / std.clamp(min=1e-8)

@@ -13,13 +13,15 @@ Python ``int``/``float``/``bool``:
 
 The search methods' hyperparameters are checked by their configs
 (:class:`pg_ext.core.searchers.LSRSConfig`, :class:`~pg_ext.core.searchers.CEMConfig`).
-PG and QVAC have no config: their hyperparameters are spread over an SB3 algorithm and a
-TorchRL loss and trainer, under partly different names, so the rules live here in two
-tables, :func:`pg_rules` and :func:`qvac_rules` (name -> :class:`Rule`), and each face
-passes the values it takes to :func:`validate_pg_hyperparameters` or
-:func:`validate_qvac_hyperparameters` under its own names. Where the faces name one
-quantity differently (SB3's ``ent_coef``, TorchRL's ``entropy_coeff``) both names map to
-one rule, so the message names the parameter the user wrote.
+PG's and QVAC's defaults are their configs' (:class:`pg_ext.core.configs.PGConfig`,
+:class:`~pg_ext.core.configs.QVACConfig`), but their hyperparameters are spread over an
+SB3 algorithm and a TorchRL loss and trainer, under partly different names, so the rules
+live here, once, in two tables, :func:`pg_rules` and :func:`qvac_rules` (name ->
+:class:`Rule`): the configs check their fields with them, and each face passes the values
+it takes to :func:`validate_pg_hyperparameters` or :func:`validate_qvac_hyperparameters`
+under its own names. Where the faces name one quantity differently (SB3's ``ent_coef``,
+TorchRL's ``entropy_coeff``) both names map to one rule, so the message names the
+parameter the user wrote.
 """
 
 from __future__ import annotations

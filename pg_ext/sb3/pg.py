@@ -59,6 +59,8 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import get_device, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
+from pg_ext.core.configs import FORM_OF_RETURNS
+from pg_ext.core.configs import PG_DEFAULTS as _PG
 from pg_ext.core.critics import batch_next_actions, make_v_critic, v_td_loss
 from pg_ext.core.score import (
     ParamLayout,
@@ -585,6 +587,9 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
 class PG(EpisodicOnPolicyAlgorithm):
     """REINFORCE, the likelihood-ratio policy gradient, with a baseline (chapter 8.3, 8.3.1, 8.4).
 
+    The defaults are :class:`pg_ext.core.configs.PGConfig`'s, which the TorchRL
+    ``PGLoss``/``PGTrainer`` share.
+
     Each update collects whole episodes (see :mod:`pg_ext.sb3.pg`) and takes one step of the
     actor's optimizer along the estimate of grad J from :func:`pg_ext.core.score.policy_gradient`:
 
@@ -640,19 +645,19 @@ class PG(EpisodicOnPolicyAlgorithm):
         self,
         policy: str | type[ActorPolicy],
         env: GymEnv | str | None,
-        learning_rate: float | Schedule = 1e-2,
-        n_steps: int = 1000,
-        gamma: float = 0.99,
-        baseline: str = "optimal",
-        returns: str = "reward_to_go",
-        baseline_estimate: str = "batch",
-        state_discount: bool = False,
-        ent_coef: float = 0.0,
-        max_grad_norm: float | None = None,
-        critic: str = "mlp",
-        critic_learning_rate: float = 1e-3,
-        n_critic_epochs: int = 5,
-        critic_batch_size: int = 256,
+        learning_rate: float | Schedule = _PG.learning_rate,
+        n_steps: int = _PG.n_steps,
+        gamma: float = _PG.gamma,
+        baseline: str = _PG.baseline,
+        returns: str = _PG.returns,
+        baseline_estimate: str = _PG.baseline_estimate,
+        state_discount: bool = _PG.state_discount,
+        ent_coef: float = _PG.ent_coef,
+        max_grad_norm: float | None = _PG.max_grad_norm,
+        critic: str = _PG.critic,
+        critic_learning_rate: float = _PG.critic_learning_rate,
+        n_critic_epochs: int = _PG.n_critic_epochs,
+        critic_batch_size: int = _PG.critic_batch_size,
         critic_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -686,7 +691,7 @@ class PG(EpisodicOnPolicyAlgorithm):
     @property
     def form(self) -> str:
         """The ``form`` of :func:`policy_gradient`: ``"whole"`` or ``"reward_to_go"``."""
-        return "whole" if self.returns == "trajectory" else "reward_to_go"
+        return FORM_OF_RETURNS[self.returns]
 
     def _setup_critics(self) -> None:
         self.v_critic = None

@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
 from pg_ext.core.critics import advantage, advantage_moments, clipped_surrogate_loss, \
     consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, v_target_loss, v_td_loss
 from pg_ext.core.returns import lambda_returns
@@ -24,6 +25,9 @@ CRITIC_TARGETS = QVAC_CRITIC_TARGETS
 
 class QVAC(EpisodicOnPolicyAlgorithm):
     """Actor-critic with separately fitted q and v critics and the advantage a = q - v (chapter 8.5, 8.5.1).
+
+    The defaults are :class:`pg_ext.core.configs.QVACConfig`'s, which the TorchRL
+    ``QVACLoss``/``QVACTrainer`` share.
 
     Each update follows the chapter's actor-critic loop:
 
@@ -118,25 +122,25 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         self,
         policy: str | type[ActorPolicy],
         env: GymEnv | str | None,
-        learning_rate: float | Schedule = 1e-3,
-        n_steps: int = 200,
-        rollout: str = "episodes",
-        gamma: float = 0.99,
-        critic: str = "mlp",
-        critic_learning_rate: float = 1e-3,
-        n_critic_epochs: int = 10,
-        critic_batch_size: int = 256,
-        normalize_advantage: bool = False,
-        critic_target: str = "td",
-        gae_lambda: float = 0.95,
-        n_actor_epochs: int = 1,
-        actor_batch_size: int | None = None,
-        clip_range: float | None = None,
-        consistency_coef: float = 0.0,
-        n_consistency_samples: int = 8,
+        learning_rate: float | Schedule = _QVAC.learning_rate,
+        n_steps: int = _QVAC.n_steps,
+        rollout: str = _QVAC.rollout,
+        gamma: float = _QVAC.gamma,
+        critic: str = _QVAC.critic,
+        critic_learning_rate: float = _QVAC.critic_learning_rate,
+        n_critic_epochs: int = _QVAC.n_critic_epochs,
+        critic_batch_size: int = _QVAC.critic_batch_size,
+        normalize_advantage: bool = _QVAC.normalize_advantage,
+        critic_target: str = _QVAC.critic_target,
+        gae_lambda: float = _QVAC.gae_lambda,
+        n_actor_epochs: int = _QVAC.n_actor_epochs,
+        actor_batch_size: int | None = _QVAC.actor_batch_size,
+        clip_range: float | None = _QVAC.clip_range,
+        consistency_coef: float = _QVAC.consistency_coef,
+        n_consistency_samples: int = _QVAC.n_consistency_samples,
         critic_kwargs: dict[str, Any] | None = None,
-        ent_coef: float = 0.0,
-        max_grad_norm: float | None = None,
+        ent_coef: float = _QVAC.ent_coef,
+        max_grad_norm: float | None = _QVAC.max_grad_norm,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,

@@ -36,6 +36,8 @@ from torch.func import functional_call
 from torchrl.modules.distributions import has_analytic_entropy
 from torchrl.objectives.common import LossModule
 
+from pg_ext.core.configs import PG_DEFAULTS as _PG
+from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
 from pg_ext.core.critics import (
     advantage,
     advantage_actor_loss,
@@ -44,6 +46,7 @@ from pg_ext.core.critics import (
     clipped_surrogate_loss,
     consistency_penalty,
     q_td_loss,
+    segment_ends,
     v_td_loss,
 )
 from pg_ext.core.returns import discounted_return
@@ -540,17 +543,20 @@ class PGLoss(LossModule):
             ``baseline="value"`` (and usable under ``"optimal"`` with
             ``form="reward_to_go"``, where the per-parameter baseline is fitted on top of v).
 
-    Keyword Args:
+    Keyword Args (defaults: :class:`pg_ext.core.configs.PGConfig`'s, shared with the SB3
+    :class:`~pg_ext.sb3.PG`; SB3's names in :data:`~pg_ext.core.configs.PG_TORCHRL_NAMES`):
         baseline (str): ``"optimal"`` (default; b_i = E[g_i^2 R] / E[g_i^2], 8.3.1 example 2),
             ``"mean"`` (the batch mean return, example 1), ``"none"`` or ``"value"`` (v(x_k), 8.17).
-        form (str): ``"whole"`` (R(tau) weights every step, (8.8)) or ``"reward_to_go"``
-            ((8.11) with the single-trajectory q estimate (8.12)). ``"value"`` needs
-            ``"reward_to_go"``.
+        form (str): ``"reward_to_go"`` (default; (8.11) with the single-trajectory q estimate
+            (8.12)) or ``"whole"`` (R(tau) weights every step, (8.8)); SB3 PG's ``returns``
+            (``"trajectory"`` is ``"whole"``). ``"value"`` needs ``"reward_to_go"``.
         gamma (float): discount factor. Defaults to 0.99.
         optimal_estimate (str): where the optimal baseline comes from: ``"batch"``,
             ``"leave_one_out"`` (unbiased) -- see :func:`~pg_ext.core.score.policy_gradient`.
-        mean_estimate (str): the same choice for the mean baseline.
+        mean_estimate (str): the same choice for the mean baseline. Both default to
+            ``"batch"``, SB3 PG's ``baseline_estimate``.
         state_discount (bool): keep the gamma^k of the discounted visitation in (8.11).
+            Defaults to ``False`` (every step weighs alike, the usual practice).
         value_coeff (float): weight of ``loss_value``.
         td_target (str): ``"semi_gradient"`` (default) or ``"residual"`` TD target for v.
         allow_partial_trajectories (bool): accept rows that start mid-episode.
@@ -598,10 +604,11 @@ class PGLoss(LossModule):
     default_value_estimator = None
 
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModuleBase | None = None,
-                 *, baseline: str = "optimal", form: str = "whole", gamma: float = 0.99,
-                 optimal_estimate: str = "batch", mean_estimate: str = "batch", state_discount: bool = True,
-                 value_coeff: float = 1.0, td_target: str = "semi_gradient",
-                 allow_partial_trajectories: bool = False, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
+                 *, baseline: str = _PG.baseline, form: str = _PG.form, gamma: float = _PG.gamma,
+                 optimal_estimate: str = _PG.baseline_estimate, mean_estimate: str = _PG.baseline_estimate,
+                 state_discount: bool = _PG.state_discount, value_coeff: float = _PG.value_coeff,
+                 td_target: str = _PG.td_target, allow_partial_trajectories: bool = _PG.allow_partial_trajectories,
+                 entropy_coeff: float = _PG.ent_coef, samples_mc_entropy: int = _PG.samples_mc_entropy):
         # every hyperparameter is checked by core (pg_ext.core.validation), as for the SB3 PG
         hp = validate_pg_hyperparameters(
             "PGLoss", baseline=baseline, form=form, gamma=gamma, optimal_estimate=optimal_estimate,
@@ -770,9 +777,10 @@ class QVACLoss(LossModule):
 
     Outputs:
 
-    - ``loss_objective``: minus the mean over valid steps of a(x_k, u_k) log u_theta(u_k | x_k)
-      with a = q - v from :func:`pg_ext.core.critics.advantage` (detached), whose gradient
-      is minus (8.17)'s estimate; it reaches the actor only;
+    - ``loss_objective``: minus the sum over valid steps of a(x_k, u_k) log u_theta(u_k | x_k),
+      divided by the number of segments (see :meth:`actor_loss`), with a = q - v from
+      :func:`pg_ext.core.critics.advantage` (detached), whose gradient is minus (8.17)'s
+      estimate; it reaches the actor only;
     - ``loss_qvalue``: :func:`pg_ext.core.critics.q_td_loss`, (8.14), with the next action
       u_{k+1} taken from the batch (the on-policy, SARSA-style target of the chapter); where
       the batch has no next action (the last step of a row, or an episode boundary inside
@@ -810,9 +818,12 @@ class QVACLoss(LossModule):
             ``ValueOperator(net, in_keys=["observation", "action"])`` writing ``"state_action_value"``.
         value_network (TensorDictModule): v(x), e.g. ``ValueOperator(net, in_keys=["observation"])``.
 
-    Keyword Args:
-        consistency_coeff (float): weight of the consistency penalty (0 disables it). Defaults to 0.1.
-        consistency_samples (int): actions sampled per state for it. Defaults to 4.
+    Keyword Args (defaults: :class:`pg_ext.core.configs.QVACConfig`'s, shared with the SB3
+    :class:`~pg_ext.sb3.QVAC`; SB3's names in :data:`~pg_ext.core.configs.QVAC_TORCHRL_NAMES`):
+        consistency_coeff (float): weight of the consistency penalty (0 disables it; SB3 QVAC's
+            ``consistency_coef``). Defaults to 0 (off).
+        consistency_samples (int): actions sampled per state for it (SB3's
+            ``n_consistency_samples``). Defaults to 8.
         consistency_detach (str, optional): ``None`` (both critics move), ``"q"`` (only v) or ``"v"``.
         gamma (float): discount factor. Defaults to 0.99.
         qvalue_coeff, value_coeff (float): weights of the TD losses.
@@ -864,10 +875,13 @@ class QVACLoss(LossModule):
     default_value_estimator = None
 
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, qvalue_network: TensorDictModuleBase,
-                 value_network: TensorDictModuleBase, *, consistency_coeff: float = 0.1, consistency_samples: int = 4,
-                 consistency_detach: str | None = None, gamma: float = 0.99, qvalue_coeff: float = 1.0,
-                 value_coeff: float = 1.0, td_target: str = "semi_gradient", normalize_advantage: bool = False,
-                 clip_epsilon: float | None = None, entropy_coeff: float = 0.0, samples_mc_entropy: int = 1):
+                 value_network: TensorDictModuleBase, *, consistency_coeff: float = _QVAC.consistency_coef,
+                 consistency_samples: int = _QVAC.n_consistency_samples,
+                 consistency_detach: str | None = _QVAC.consistency_detach, gamma: float = _QVAC.gamma,
+                 qvalue_coeff: float = _QVAC.qvalue_coeff, value_coeff: float = _QVAC.value_coeff,
+                 td_target: str = _QVAC.td_target, normalize_advantage: bool = _QVAC.normalize_advantage,
+                 clip_epsilon: float | None = _QVAC.clip_range, entropy_coeff: float = _QVAC.ent_coef,
+                 samples_mc_entropy: int = _QVAC.samples_mc_entropy):
         _check_probabilistic_actor(actor_network, "QVACLoss")
         # every hyperparameter is checked by core (pg_ext.core.validation), as for the SB3 QVAC
         hp = validate_qvac_hyperparameters(
@@ -1028,8 +1042,10 @@ class QVACLoss(LossModule):
     def _actor_losses(self, p: dict) -> dict:
         with torch.no_grad():
             adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
+        # summed over each segment's steps, averaged over the segments: the SB3 QVAC's scale (core's)
         loss, mean, std = advantage_actor_loss(self._log_prob(p["td"]), adv, p["mask"],
-                                               normalize=self.normalize_advantage)
+                                               normalize=self.normalize_advantage,
+                                               ends=segment_ends(p["done"], p["mask"]))
         return {"loss_objective": loss, "advantage_mean": mean, "advantage_std": std,
                 **self._entropy_losses(p["td"], p["mask"])}
 
@@ -1047,12 +1063,12 @@ class QVACLoss(LossModule):
     def actor_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``loss_objective`` (and advantage statistics) with the current critics: gradients reach the actor only.
 
-        The loss is averaged over the batch's valid steps, the sample mean of (8.17)'s
-        expectation over states (and TorchRL's convention). The SB3 :class:`~pg_ext.sb3.QVAC`'s
-        single step sums each segment's steps and averages over the segments, the scale of
-        (8.11) and of the SB3 PG, a gradient larger by the mean segment length: the same
-        direction, and Adam's steps hardly depend on the scale; a gradient-norm clip or plain
-        SGD do."""
+        The loss sums each segment's steps (an episode's stretch within a row: rows may hold
+        several episodes, the done flags mark them) and averages over the segments, the
+        scale of (8.11), of the SB3 PG and of the SB3 :class:`~pg_ext.sb3.QVAC`'s single step
+        (:func:`pg_ext.core.critics.advantage_actor_loss` with ``ends``), so on the same batch
+        both QVACs take the same gradient. :meth:`surrogate_loss` is a mean over steps, as
+        the SB3 QVAC's surrogate steps are."""
         return TensorDict(self._actor_losses(self._prepare(tensordict)), batch_size=[])
 
     # -- minibatches of transitions

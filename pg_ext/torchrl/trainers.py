@@ -22,6 +22,8 @@ from torchrl.envs.common import EnvBase
 from torchrl.trainers.algorithms.on_policy import OnPolicyTrainer
 from torchrl.trainers.trainers import DefaultOptimizationStepper, OptimizationStepper
 
+from pg_ext.core.configs import PG_DEFAULTS as _PG
+from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
 from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
 from .objectives import PGLoss, QVACLoss
@@ -103,8 +105,9 @@ class PGTrainer(OnPolicyTrainer):
 
     @classmethod
     def from_env(cls, env: EnvBase, *, actor: TensorDictModuleBase, critic: TensorDictModuleBase | None = None,
-                 total_frames: int, frames_per_batch: int, baseline: str = "optimal", learning_rate: float = 1e-3,
-                 value_learning_rate: float | None = None, split_trajs: bool = True,
+                 total_frames: int, frames_per_batch: int, baseline: str = _PG.baseline,
+                 learning_rate: float = _PG.learning_rate, value_learning_rate: float | None = _PG.critic_learning_rate,
+                 split_trajs: bool = True,
                  loss_kwargs: Mapping[str, Any] | None = None, collector_kwargs: Mapping[str, Any] | None = None,
                  **trainer_kwargs: Any) -> "PGTrainer":
         """Build a PG trainer from an env, an actor and (for ``baseline="value"``) a critic.
@@ -125,10 +128,12 @@ class PGTrainer(OnPolicyTrainer):
             frames_per_batch (int): transitions per update; a multiple of num_envs x the
                 episode length keeps every trajectory whole (a trajectory cut by the end of
                 the batch is kept as a shorter one).
-            baseline (str): :class:`~pg_ext.torchrl.PGLoss`'s baseline. ``"value"`` implies
-                ``form="reward_to_go"`` unless ``loss_kwargs`` says otherwise.
-            learning_rate (float): Adam's step for the actor. Defaults to 1e-3.
-            value_learning_rate (float, optional): Adam's step for the critic (default ``learning_rate``).
+            baseline (str): :class:`~pg_ext.torchrl.PGLoss`'s baseline. Defaults to
+                :class:`~pg_ext.core.configs.PGConfig`'s, ``"optimal"``.
+            learning_rate (float): Adam's step for the actor. Defaults to ``PGConfig``'s
+                ``learning_rate``, 1e-2 (the SB3 PG's).
+            value_learning_rate (float, optional): Adam's step for the critic. Defaults to
+                ``PGConfig``'s ``critic_learning_rate``, 1e-3; ``None``: ``learning_rate``.
             split_trajs (bool): see above. Defaults to ``True``.
             loss_kwargs (Mapping, optional): more :class:`~pg_ext.torchrl.PGLoss` arguments
                 (``form``, ``gamma``, ``optimal_estimate``, ...).
@@ -142,9 +147,9 @@ class PGTrainer(OnPolicyTrainer):
                                     split_trajs=split_trajs, **_clipping(trainer_kwargs))
         trainer_kwargs = _env_keys(env, dict(trainer_kwargs))
         loss_options = dict(loss_kwargs or {})
-        if baseline == "value" or (critic is not None and baseline == "optimal"):
-            loss_options.setdefault("form", "reward_to_go")
-        loss_options.setdefault("gamma", trainer_kwargs.pop("gamma", 0.99))
+        # the form, the discount and the rest default to PGConfig's, in PGLoss
+        if "gamma" in trainer_kwargs:
+            loss_options.setdefault("gamma", trainer_kwargs.pop("gamma"))
         loss = PGLoss(actor, critic, baseline=baseline, **loss_options)
         loss.set_keys(**{name: trainer_kwargs[f"{name}_key"] for name in ("action", "reward", "done", "terminated")})
         groups = [{"params": list(actor.parameters()), "lr": learning_rate}]
@@ -191,7 +196,8 @@ class QVACOptimizationStepper(OptimizationStepper):
     """
 
     def __init__(self, actor_optimizer: torch.optim.Optimizer, critic_optimizer: torch.optim.Optimizer, *,
-                 critic_steps: int = 5, actor_steps: int = 1, minibatch_size: int | None = None):
+                 critic_steps: int = _QVAC.n_critic_epochs, actor_steps: int = _QVAC.n_actor_epochs,
+                 minibatch_size: int | None = _QVAC.minibatch_size):
         hp = validate_qvac_hyperparameters(type(self).__name__, critic_steps=critic_steps, actor_steps=actor_steps,
                                            minibatch_size=minibatch_size)
         self.actor_optimizer = actor_optimizer
@@ -272,18 +278,22 @@ class QVACTrainer(OnPolicyTrainer):
         loss_module (QVACLoss): the loss.
         actor_optimizer, critic_optimizer (torch.optim.Optimizer): one for the actor's
             parameters, one for the critics'.
-        critic_steps (int): critic passes per batch. Defaults to 5.
-        actor_steps (int): actor passes per batch. Defaults to 1.
+        critic_steps (int): critic passes per batch (SB3 QVAC's ``n_critic_epochs``). Defaults to 10.
+        actor_steps (int): actor passes per batch (SB3's ``n_actor_epochs``). Defaults to 1.
         minibatch_size (int, optional): transitions per step within a pass (``None``: one
             whole-batch step per pass); see :class:`QVACOptimizationStepper`.
+
+    The defaults are :class:`pg_ext.core.configs.QVACConfig`'s, shared with the SB3
+    :class:`~pg_ext.sb3.QVAC` (names mapped in :data:`~pg_ext.core.configs.QVAC_TORCHRL_NAMES`).
     """
 
     _algo_name = "QVAC"
     _default_num_epochs = 1
 
     def __init__(self, *, collector, total_frames: int, loss_module: QVACLoss, actor_optimizer: torch.optim.Optimizer,
-                 critic_optimizer: torch.optim.Optimizer, critic_steps: int = 5, actor_steps: int = 1,
-                 minibatch_size: int | None = None, **kwargs: Any):
+                 critic_optimizer: torch.optim.Optimizer, critic_steps: int = _QVAC.n_critic_epochs,
+                 actor_steps: int = _QVAC.n_actor_epochs, minibatch_size: int | None = _QVAC.minibatch_size,
+                 **kwargs: Any):
         if kwargs.get("optimizer") is not None:
             raise ValueError("QVACTrainer takes actor_optimizer and critic_optimizer, not optimizer=")
         validate_qvac_hyperparameters(type(self).__name__, total_frames=total_frames, critic_steps=critic_steps,
@@ -303,8 +313,9 @@ class QVACTrainer(OnPolicyTrainer):
     @classmethod
     def from_env(cls, env: EnvBase, *, actor: TensorDictModuleBase, qvalue: TensorDictModuleBase,
                  value: TensorDictModuleBase, total_frames: int, frames_per_batch: int = 1024,
-                 actor_learning_rate: float = 3e-4, critic_learning_rate: float = 1e-3, critic_steps: int = 5,
-                 actor_steps: int = 1, minibatch_size: int | None = None,
+                 actor_learning_rate: float = _QVAC.learning_rate, critic_learning_rate: float = _QVAC.critic_learning_rate,
+                 critic_steps: int = _QVAC.n_critic_epochs, actor_steps: int = _QVAC.n_actor_epochs,
+                 minibatch_size: int | None = _QVAC.minibatch_size,
                  loss_kwargs: Mapping[str, Any] | None = None,
                  collector_kwargs: Mapping[str, Any] | None = None, **trainer_kwargs: Any) -> "QVACTrainer":
         """Build a QVAC trainer from an env, an actor, a q critic and a v critic.
@@ -319,10 +330,10 @@ class QVACTrainer(OnPolicyTrainer):
             value (TensorDictModuleBase): v(x).
             total_frames (int): env transitions to collect.
             frames_per_batch (int): transitions per iteration. Defaults to 1024.
-            actor_learning_rate (float): Adam's step for the actor. Defaults to 3e-4.
+            actor_learning_rate (float): Adam's step for the actor (SB3's ``learning_rate``). Defaults to 1e-3.
             critic_learning_rate (float): Adam's step for q and v. Defaults to 1e-3.
-            critic_steps (int): critic passes per batch. Defaults to 5.
-            actor_steps (int): actor passes per batch. Defaults to 1.
+            critic_steps (int): critic passes per batch (SB3's ``n_critic_epochs``). Defaults to 10.
+            actor_steps (int): actor passes per batch (SB3's ``n_actor_epochs``). Defaults to 1.
             minibatch_size (int, optional): transitions per step within a pass; ``None``
                 (default) takes one whole-batch step per pass, the chapter's form.
             loss_kwargs (Mapping, optional): more :class:`~pg_ext.torchrl.QVACLoss` arguments
@@ -343,7 +354,9 @@ class QVACTrainer(OnPolicyTrainer):
                              f"action spec is {type(spec).__name__} (domain {spec.domain!r})")
         trainer_kwargs = _env_keys(env, dict(trainer_kwargs))
         loss_options = dict(loss_kwargs or {})
-        loss_options.setdefault("gamma", trainer_kwargs.pop("gamma", 0.99))
+        # the discount and the rest default to QVACConfig's, in QVACLoss
+        if "gamma" in trainer_kwargs:
+            loss_options.setdefault("gamma", trainer_kwargs.pop("gamma"))
         loss = QVACLoss(actor, qvalue, value, **loss_options)
         loss.set_keys(**{name: trainer_kwargs[f"{name}_key"] for name in ("action", "reward", "done", "terminated")})
         actor_params = list(actor.parameters())
