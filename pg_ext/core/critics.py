@@ -225,17 +225,18 @@ def make_v_critic(kind: str, obs_dim: int, **kw) -> VCritic:
 # --------------------------------------------------------------------------- TD losses
 
 
-def batch_next_actions(actions: torch.Tensor, final_next_actions: torch.Tensor | None = None
-                       ) -> tuple[torch.Tensor, torch.Tensor]:
+def batch_next_actions(actions: torch.Tensor, final_next_actions: torch.Tensor | None = None, *,
+                       lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The next action u_{k+1} of every transition of trajectories ``actions`` (n, T, m), for (8.14).
 
     u_{k+1} = ``actions[:, k+1]`` for k < T-1. The last transition's next action is not in
     the batch (the episode was truncated, or ends): pass ``final_next_actions`` (n, m),
     sampled from the policy at ``next_obs[:, -1]``, or leave it ``None`` and the returned
     ``valid`` mask (n, T) drops those transitions. (After a *termination* the next action
-    is never used.) The rows are taken as unpadded: where a row's valid steps end before T,
-    its last valid step gets the padding's action, and the caller replaces it (by one
-    sampled at that step's next observation, as the SB3 and TorchRL QVAC do).
+    is never used.) ``lengths`` (n,): the rows are padded after their ``lengths[i]`` valid
+    steps, and the final next action goes to each row's last valid step (without, the rows
+    are taken as unpadded and it goes to step T-1, a shorter row's last valid step getting
+    the padding's action).
     """
     if actions.ndim != 3:
         raise ValueError(f"actions must have shape (n_traj, T, act_dim); got {tuple(actions.shape)}")
@@ -248,7 +249,12 @@ def batch_next_actions(actions: torch.Tensor, final_next_actions: torch.Tensor |
         if tuple(final_next_actions.shape) != (n, m):
             raise ValueError(f"final_next_actions must have shape ({n}, {m}); got {tuple(final_next_actions.shape)}")
         last = final_next_actions[:, None].to(actions.dtype)
-    return torch.cat([actions[:, 1:], last], dim=1), valid
+    shifted = torch.cat([actions[:, 1:], last], dim=1)
+    if lengths is not None and final_next_actions is not None:
+        # a shorter row's last real step takes its own final action, not the padding after it
+        rows = torch.arange(n, device=actions.device)
+        shifted[rows, lengths.to(actions.device) - 1] = final_next_actions.to(actions.dtype)
+    return shifted, valid
 
 
 def _as_tensor_like(x, like: torch.Tensor, dtype=None) -> torch.Tensor:

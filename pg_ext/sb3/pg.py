@@ -505,11 +505,7 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         if next_actions:
             final_u = self.policy.sample(p["final_obs"], self.rng.generator)
             final_u = final_u.reshape(n, -1).to(p["actions"].dtype)
-            nxt, _ = batch_next_actions(p["actions"], final_u)
-            # batch_next_actions shifts along the padded time axis; a shorter segment's
-            # last real step must take its own final action, not the padding after it
-            nxt = nxt.clone()
-            nxt[rows, L - 1] = final_u
+            nxt, _ = batch_next_actions(p["actions"], final_u, lengths=L)
             out["next_actions"] = nxt[mask]
         return out
 

@@ -1015,9 +1015,8 @@ class QVACLoss(LossModule):
         td, mask, done = p["td"], p["mask"], p["done"]
         sampled = self._sample_actions(td.get("next")).to(p["actions"].dtype)
         shifted, _ = batch_next_actions(p["actions"], sampled[:, -1])
-        last_valid = mask & ~torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
-        boundary = done | last_valid
-        return torch.where(boundary[..., None], sampled, shifted)
+        # a row may hold several episodes: each segment's last step takes the sampled action
+        return torch.where(segment_ends(done, mask)[..., None], sampled, shifted)
 
     def _critic_losses(self, p: dict, next_actions: torch.Tensor | None = None) -> dict:
         m = p["mask"].to(p["obs"].dtype)
