@@ -26,6 +26,21 @@ discrete spec (``OneHot``, as TorchRL encodes gymnasium's ``Discrete``, or ``Cat
 the policy outputs one score per action and the env gets their argmax, one-hot or as an
 index, as the SB3 :class:`~pg_ext.sb3.CEM`/:class:`~pg_ext.sb3.LSRS` act (``_ActionWriter``).
 
+The fast path. Where the env is a ``GymWrapper`` around a gymnasium ``SyncVectorEnv``
+(``frame_skip`` 1, no pixels or info readers, Box observation and action) whose only
+transforms are ``DoubleToFloat`` and at most one ``StepCounter`` -- what
+:func:`make_batched_env` builds -- and the policy reads the observation only and acts on a
+continuous spec, stepping the sub-envs directly is all the TorchRL env does; the
+population then runs on them through the core pool, :func:`pg_ext.core.population.evaluate_jobs`
+(each sub-env takes the next job when its episode ends), with the observation, reward and
+action cast as ``GymWrapper``/``DoubleToFloat`` cast them and the action projected as
+``spec.project`` does (``_gym_pool`` lists the conditions). Results are those of the
+generic path, bit for bit (tests/test_torchrl_speed_paths.py); the fast path is about 3.5x
+faster on HalfCheetah with 8 envs, near the SB3 classes' rate. Everything else takes the
+generic TensorDict rollout below. A linear policy (one ``nn.Linear``) is evaluated on both
+paths by the ``torch.bmm`` that ``vmap`` of ``F.linear`` runs, checked against the vmapped
+call once per batch size.
+
 A sub-env whose episode ends is reset by ``step_and_maybe_reset`` and idles (its steps are
 not counted) until the chunk is done. Every job's episode starts from a reset seeded with
 the job's seed, as the core evaluators do, so results depend on (seed, iteration, theta)
@@ -63,6 +78,7 @@ from pg_ext.core.population import (
     PopulationResult,
     StateMoments,
     assemble,
+    evaluate_jobs,
     make_jobs,
 )
 from pg_ext.core.score import ParamLayout, policy_parameters
@@ -189,10 +205,41 @@ class _BatchedPolicy:
             raise ValueError(f"parameters {sorted(missing)} of the policy are not found by TensorDict.from_module")
         self.dtype = next(iter(params.values())).dtype
         self._vmapped = torch.vmap(self._call, (0, 0))
+        from tensordict.nn import TensorDictModule
+
+        # one nn.Linear reading one key: batched steps take the torch.bmm that vmap(F.linear) runs (see __call__)
+        self.linear = (type(policy) is TensorDictModule and type(policy.module) is torch.nn.Linear
+                       and len(policy.in_keys) == 1 and len(policy.out_keys) == 1)
+        self._exact: dict[int, bool] = {}  # batch size -> the bmm gave the vmapped call's bits
 
     def _call(self, params: TensorDictBase, td: TensorDictBase) -> TensorDictBase:
         with params.to_module(self.policy):
             return self.policy(td)
+
+    def _linear(self, params: TensorDictBase, td: TensorDictBase) -> TensorDictBase | None:
+        """The vmapped nn.Linear as one ``torch.bmm`` of (1, d) rows by the transposed weights -- what vmap of
+        ``F.linear`` computes, without its per-call cost -- checked bit for bit against the vmapped call once per
+        batch size (a mismatch keeps that size on vmap). None where it does not apply."""
+        x = td.get(self.policy.in_keys[0], None)
+        module = params.get("module", None)
+        if x is None or x.dim() != 2 or module is None:
+            return None
+        weight, bias = module.get("weight"), module.get("bias", None)
+        if x.dtype != weight.dtype:
+            return None
+        out = torch.bmm(x[:, None], weight.transpose(1, 2))[:, 0]
+        if bias is not None:
+            out = out + bias
+        exact = self._exact.get(x.shape[0])
+        if exact is None:
+            ref = self._vmapped(params, td)
+            value = ref.get(self.policy.out_keys[0])
+            exact = self._exact[x.shape[0]] = value.dtype == out.dtype and bool(torch.equal(value, out))
+            return ref
+        if not exact:
+            return None
+        td.set(self.policy.out_keys[0], out)
+        return td
 
     def flat(self) -> np.ndarray:
         """The policy's current parameters as one float64 vector."""
@@ -214,6 +261,10 @@ class _BatchedPolicy:
         return td.unflatten_keys(".")
 
     def __call__(self, params: TensorDictBase, td: TensorDictBase, batched: bool) -> TensorDictBase:
+        if batched and self.linear:
+            out = self._linear(params, td)
+            if out is not None:
+                return out
         if batched:
             return self._vmapped(params, td)
         with params[0].to_module(self.policy):
@@ -276,6 +327,219 @@ class _ActionWriter:
         if self.kind == "one_hot":
             index = torch.nn.functional.one_hot(index, n)
         return index.reshape(spec.shape).to(spec.dtype)
+
+
+# --------------------------------------------------------------------------------- the fast path: the core pool
+
+
+class _CastSubEnv:
+    """One sub-env of a gymnasium ``SyncVectorEnv``, its outputs cast as the TorchRL env casts them.
+
+    What :class:`~torchrl.envs.GymWrapper` and its ``DoubleToFloat`` would hand the search:
+    the observation in the TorchRL observation spec's dtype, the reward rounded to the
+    TorchRL reward spec's dtype (float32 for a gymnasium Box env: TorchRL's reward spec),
+    and the action passed in the base env's action dtype. The interface is the one
+    :func:`pg_ext.core.population.evaluate_jobs` uses: ``observation_space``,
+    ``reset(seed=)`` and ``step``.
+    """
+
+    __slots__ = ("env", "observation_space", "_obs_dtype", "_round_reward", "_action_dtype")
+
+    def __init__(self, env, observation_space, obs_dtype, reward_dtype, action_dtype):
+        self.env = env
+        self.observation_space = observation_space
+        self._obs_dtype = obs_dtype
+        self._round_reward = None if reward_dtype == np.float64 else reward_dtype.type
+        self._action_dtype = action_dtype
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return np.asarray(obs, dtype=self._obs_dtype), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action.astype(self._action_dtype, copy=False))
+        reward = float(reward)
+        if self._round_reward is not None:
+            if -3e38 < reward < 3e38:
+                reward = float(self._round_reward(reward))
+            else:  # overflows to inf (or stays nan), as torch's cast does, without numpy's warning
+                with np.errstate(over="ignore", invalid="ignore"):
+                    reward = float(self._round_reward(reward))
+        return np.asarray(obs, dtype=self._obs_dtype), reward, terminated, truncated, info
+
+
+class _PolicyHead:
+    """The user's policy as a :func:`~pg_ext.core.population.evaluate_jobs` head (``pool(n)``).
+
+    The parameters of the pool's slots are stacked with :meth:`_BatchedPolicy.stacked`
+    (the generic path's float cast), and each step's actions come from one batched call:
+    for a ``TensorDictModule`` around one ``nn.Linear`` reading the observation, one
+    ``torch.matmul`` -- what ``vmap`` of ``F.linear`` runs -- checked once per batch size
+    against the vmapped policy (bit for bit; a mismatch keeps that size on ``vmap``);
+    otherwise the vmapped policy itself, on a one-entry TensorDict. The action is then
+    projected into the spec's bounds as ``spec.project`` does (``torch.clamp``; an
+    ``Unbounded`` spec casts to its dtype).
+    """
+
+    def __init__(self, policy: "_BatchedPolicy", obs_key: NestedKey, obs_shape: torch.Size, obs_dtype: torch.dtype,
+                 action_key: NestedKey, spec, linear: bool):
+        self.policy, self.obs_key, self.obs_shape, self.obs_dtype = policy, obs_key, obs_shape, obs_dtype
+        self.action_key = action_key
+        self.linear = linear
+        from torchrl.data import Bounded
+
+        self.bounded = isinstance(spec, Bounded)
+        self.dtype = spec.dtype
+        if self.bounded:  # the same bounds in every sub-env (checked by _gym_pool): one row of them
+            self.low, self.high = spec.space.low[0], spec.space.high[0]
+            self.low_np, self.high_np = self.low.numpy(), self.high.numpy()
+        self.obs_np = torch.empty((), dtype=obs_dtype).numpy().dtype
+        self.exact: dict[int, bool] = {}  # batch size -> the matmul equals the vmapped policy
+
+    def pool(self, n: int) -> "_PolicyPool":
+        return _PolicyPool(self, n)
+
+
+class _PolicyPool:
+    def __init__(self, head: _PolicyHead, n: int):
+        self.head = head
+        self.rows = np.zeros((n, head.policy.layout.size))
+        self.params: TensorDictBase | None = None
+        self.weight = self.bias = None
+
+    def load(self, i: int, params: np.ndarray) -> None:
+        self.rows[i] = params
+        self.params = None  # restacked at the next step (loads come at job starts only)
+
+    def _stack(self) -> None:
+        self.params = self.head.policy.stacked(self.rows)
+        if self.head.linear:
+            module = self.params.get("module")
+            self.weight = module.get("weight").transpose(1, 2)
+            self.bias = module.get("bias", None)
+
+    def _vmapped(self, rows, x: torch.Tensor) -> torch.Tensor:
+        params = self.params if isinstance(rows, slice) else self.params[torch.as_tensor(rows)]
+        td = TensorDict({self.head.obs_key: x.reshape(x.shape[0], *self.head.obs_shape)}, batch_size=x.shape[:1])
+        return self.head.policy(params, td, True).get(self.head.action_key)
+
+    def actions(self, rows, obs: np.ndarray) -> np.ndarray:
+        h = self.head
+        if self.params is None:
+            self._stack()
+        x = torch.from_numpy(obs.astype(h.obs_np, copy=False))
+        m = x.shape[0]
+        if h.linear and h.exact.get(m, True):
+            index = None if isinstance(rows, slice) else torch.as_tensor(rows)
+            w = self.weight if index is None else self.weight[index]
+            out = torch.bmm(x[:, None], w)[:, 0]  # vmap(F.linear): (1, d) @ (d, a) per row
+            if self.bias is not None:
+                out = out + (self.bias if index is None else self.bias[index])
+            if m not in h.exact:  # once per batch size: bit for bit what the vmapped policy gives
+                vmapped = self._vmapped(rows, x)
+                h.exact[m] = vmapped.dtype == out.dtype and bool(torch.equal(out, vmapped.reshape(out.shape)))
+                out = vmapped
+        else:
+            out = self._vmapped(rows, x)
+        out = out.reshape(m, -1)
+        if out.dtype != h.dtype:  # as spec.project: clamp (promoting) or cast
+            out = torch.clamp(out, h.low, h.high) if h.bounded else out.to(h.dtype)
+            return out.numpy()
+        out = out.numpy()
+        if h.bounded:  # torch.clamp's values (nan stays nan), on the numpy array
+            np.minimum(out, h.high_np, out=out)
+            np.maximum(out, h.low_np, out=out)
+        return out
+
+
+def _transforms(env: EnvBase) -> list | None:
+    """The transforms between ``env`` and its base env, outermost last; None if one is not a plain list."""
+    from torchrl.envs import Compose
+
+    out = []
+    while isinstance(env, TransformedEnv):
+        stack, flat = [env.transform], []
+        while stack:
+            t = stack.pop(0)
+            if type(t) is Compose:
+                stack = list(t.transforms) + stack
+            else:
+                flat.append(t)
+        out = flat + out
+        env = env.base_env
+    return out
+
+
+def _gym_pool(search: "_PopulationSearch") -> tuple[list[_CastSubEnv], _PolicyHead, int | None] | None:
+    """The sub-envs, policy head and horizon of the fast path, or None where it does not apply.
+
+    It applies when stepping the sub-envs directly is what the TorchRL env would do:
+
+    - the base env is a :class:`~torchrl.envs.GymWrapper` (``frame_skip`` 1, no pixels, no
+      info readers) around a gymnasium ``SyncVectorEnv`` (as :func:`make_batched_env`
+      builds) with a ``Box`` observation, read as ``"observation"``, and a ``Box`` action;
+    - the only transforms are ``DoubleToFloat`` and at most one ``StepCounter`` (the
+      horizon), exactly those types;
+    - the policy reads the observation only (``in_keys == [observation_key]``), with
+      floating parameters of the action spec's dtype, and the action spec is continuous
+      (``Bounded`` with the same bounds in every sub-env, or ``Unbounded``).
+
+    Everything else -- other transforms, ``SerialEnv``/``ParallelEnv``, dm-control, discrete
+    actions, unbatched envs -- takes the generic TensorDict path (``_rollout``).
+    """
+    import gymnasium as gym
+    from torchrl.data import Bounded, Unbounded
+    from torchrl.envs import DoubleToFloat, StepCounter
+
+    env = search.env
+    base = _base_env(env)
+    if type(base) is not GymWrapper or env.batch_dims != 1:
+        return None
+    vec = getattr(base, "_env", None)
+    if type(vec) is not gym.vector.SyncVectorEnv or len(vec.envs) != search.n_envs:
+        return None
+    if (getattr(base, "wrapper_frame_skip", 1) != 1 or getattr(base, "from_pixels", False) or base.info_dict_reader
+            or not getattr(base, "_convert_actions_to_numpy", True)):
+        return None
+    if not isinstance(vec.single_observation_space, gym.spaces.Box) or search.observation_key != "observation":
+        return None
+    if not isinstance(vec.single_action_space, gym.spaces.Box):
+        return None
+    transforms = _transforms(env)
+    if any(type(t) not in (DoubleToFloat, StepCounter) for t in transforms):
+        return None
+    counters = [t for t in transforms if type(t) is StepCounter]
+    if len(counters) > 1:
+        return None
+    policy = search.policy
+    if list(policy.in_keys) != [search.observation_key]:
+        return None
+    spec = search._action_spec
+    if search._to_action.kind != "continuous" or not isinstance(spec, (Bounded, Unbounded)) or len(spec.shape) != 2:
+        return None
+    if not search._policy.dtype.is_floating_point or search._policy.dtype != spec.dtype:
+        return None
+    if isinstance(spec, Bounded):
+        low, high = spec.space.low, spec.space.high
+        if not (bool((low == low[:1]).all()) and bool((high == high[:1]).all())):
+            return None
+    if search.env.reward_key != "reward" or tuple(env.full_reward_spec[env.reward_key].shape) != (search.n_envs, 1):
+        return None
+    if env.full_action_spec[env.action_key].shape[-1:] != torch.Size(vec.single_action_space.shape[-1:]):
+        return None
+    horizons = [h for h in [*(t.max_steps for t in counters), search.max_episode_steps] if h is not None]
+    obs_spec = env.observation_spec[search.observation_key]
+    obs_np = torch.empty((), dtype=obs_spec.dtype).numpy().dtype
+    reward_np = torch.empty((), dtype=env.full_reward_spec[env.reward_key].dtype).numpy().dtype
+    action_np = torch.empty((), dtype=base.full_action_spec[base.action_key].dtype).numpy().dtype
+    subenvs = [_CastSubEnv(e, vec.single_observation_space, obs_np, reward_np, action_np) for e in vec.envs]
+    from tensordict.nn import TensorDictModule
+
+    linear = (type(policy) is TensorDictModule and type(policy.module) is torch.nn.Linear
+              and list(policy.out_keys) == [env.action_key])
+    head = _PolicyHead(search._policy, search.observation_key, obs_spec.shape[1:], obs_spec.dtype, env.action_key,
+                       spec, linear)
+    return subenvs, head, (min(horizons) if horizons else None)
 
 
 # --------------------------------------------------------------------------------- the shared driver
@@ -434,6 +698,12 @@ class _PopulationSearch(ABC):
             warnings.warn(f"{type(self).__name__}: this batched env is seeded per chunk (set_seed), not per episode; "
                           "common random numbers are not imposed")
             self._warned_crn = True
+        fast = _gym_pool(self) if getattr(self, "_fast_path", True) else None
+        if fast is not None:  # the sub-envs of a gymnasium SyncVectorEnv, stepped by the core pool (see _gym_pool)
+            subenvs, head, horizon = fast
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                results = evaluate_jobs(subenvs, head, params, jobs, normalizer, reward_offset, self.task, horizon)
+            return assemble(results, n_cand, episodes, self.obs_dim, population)
         results: list[JobResult] = []
         for start in range(0, len(jobs), self.n_envs):
             chunk = jobs[start:start + self.n_envs]
@@ -562,7 +832,8 @@ _COMMON_DOC = """
     :param seed: seed of the search (directions, samples, env seeds)
     :param observation_key: the observation the statistics (and normalisation) are about
     :param max_episode_steps: cut episodes here (None: when the env says done, e.g. its StepCounter)
-    :param zero_policy: start from theta = 0 instead of the policy's initial parameters
+    :param zero_policy: start from theta = 0 (as ARS does; the default), written into the
+        policy module at construction, instead of the policy's initial parameters
     :param logger: a TorchRL ``Logger`` (e.g. ``CSVLogger``); ``train/*`` scalars at step ``collected_frames``
     :param log_interval: iterations between two logger writes
     :param progress_bar: show a tqdm progress bar in :meth:`train`
@@ -592,24 +863,36 @@ class LSRS(_PopulationSearch):
     :param common_random_numbers: roll theta + xi and theta - xi out under the same env seed
     :param episodes_per_candidate: episodes averaged per candidate
     :param reward_offset: added to every reward in the search objective (ARS's alive-bonus offset)
+
+    These hyperparameters (and ``zero_policy``) and their defaults are
+    :class:`pg_ext.core.searchers.LSRSConfig`'s, checked there, the same as
+    :class:`pg_ext.sb3.LSRS`'s: with the same seed both give the same parameters after
+    every iteration. (Until issue #19, this class defaulted to
+    ``normalize_observations=False`` and ``zero_policy=False``.)
     """ + _COMMON_DOC
 
-    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, n_directions: int = 8, noise_std: float = 0.03,
-                 step_size: float = 0.02, n_top: int | None = None, antithetic: bool = True,
-                 directions: str = "gaussian", update: str = "ars", scale_by_return_std: bool = True,
-                 normalize_observations: bool = False, common_random_numbers: bool = False,
-                 episodes_per_candidate: int = 1, reward_offset: float = 0.0, seed: int = 0,
-                 observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
-                 zero_policy: bool = False, logger=None, log_interval: int = 1, progress_bar: bool = True,
-                 task: str | None = None):
+    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *,
+                 # the method's hyperparameters: their defaults are core's LSRSConfig's (shared with pg_ext.sb3.LSRS)
+                 n_directions: int = LSRSConfig.n_directions, noise_std: float = LSRSConfig.noise_std,
+                 step_size: float = LSRSConfig.step_size, n_top: int | None = LSRSConfig.n_top,
+                 antithetic: bool = LSRSConfig.antithetic, directions: str = LSRSConfig.directions,
+                 update: str = LSRSConfig.update, scale_by_return_std: bool = LSRSConfig.scale_by_return_std,
+                 normalize_observations: bool = LSRSConfig.normalize_observations,
+                 common_random_numbers: bool = LSRSConfig.common_random_numbers,
+                 episodes_per_candidate: int = LSRSConfig.episodes_per_candidate,
+                 reward_offset: float = LSRSConfig.reward_offset, zero_policy: bool = LSRSConfig.zero_policy,
+                 # TorchRL's side
+                 seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
+                 logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None):
         self.config = LSRSConfig(n_directions=n_directions, noise_std=noise_std, step_size=step_size, n_top=n_top,
                                  antithetic=antithetic, directions=directions, update=update,
                                  scale_by_return_std=scale_by_return_std,
                                  normalize_observations=normalize_observations,
                                  common_random_numbers=common_random_numbers,
-                                 episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset)
+                                 episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset,
+                                 zero_policy=zero_policy)
         super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
-                         zero_policy=zero_policy, logger=logger, log_interval=log_interval,
+                         zero_policy=self.config.zero_policy, logger=logger, log_interval=log_interval,
                          progress_bar=progress_bar, task=task)
 
     def _make_searcher(self, theta, obs_dim, seed):
@@ -639,24 +922,36 @@ class CEM(_PopulationSearch):
         seeds, so the ranking compares policies rather than noise draws
     :param episodes_per_candidate: episodes averaged per sample
     :param reward_offset: added to every reward in the search objective
+
+    These hyperparameters (and ``zero_policy``) and their defaults are
+    :class:`pg_ext.core.searchers.CEMConfig`'s, checked there, the same as
+    :class:`pg_ext.sb3.CEM`'s: with the same seed both give the same mean after every
+    iteration. (Until issue #19, this class defaulted to ``normalize_observations=False``
+    and ``zero_policy=False``.)
     """ + _COMMON_DOC
 
-    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, population_size: int = 16,
-                 init_std: float = 0.5, elite: str | float = 0.25, extra_noise: float = 0.0,
-                 extra_noise_decay: float = 0.0, extra_noise_schedule: str = "linear",
-                 normalize_observations: bool = False, common_random_numbers: bool = False,
-                 episodes_per_candidate: int = 1, reward_offset: float = 0.0,
+    def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *,
+                 # the method's hyperparameters: their defaults are core's CEMConfig's (shared with pg_ext.sb3.CEM)
+                 population_size: int = CEMConfig.population_size, init_std: float = CEMConfig.init_std,
+                 elite: str | float = CEMConfig.elite, extra_noise: float = CEMConfig.extra_noise,
+                 extra_noise_decay: float = CEMConfig.extra_noise_decay,
+                 extra_noise_schedule: str = CEMConfig.extra_noise_schedule,
+                 normalize_observations: bool = CEMConfig.normalize_observations,
+                 common_random_numbers: bool = CEMConfig.common_random_numbers,
+                 episodes_per_candidate: int = CEMConfig.episodes_per_candidate,
+                 reward_offset: float = CEMConfig.reward_offset, zero_policy: bool = CEMConfig.zero_policy,
+                 # TorchRL's side
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
-                 zero_policy: bool = False, logger=None, log_interval: int = 1, progress_bar: bool = True,
-                 task: str | None = None):
+                 logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None):
         self.config = CEMConfig(population_size=population_size, init_std=init_std, elite=elite,
                                 extra_noise=extra_noise, extra_noise_decay=extra_noise_decay,
                                 extra_noise_schedule=extra_noise_schedule,
                                 normalize_observations=normalize_observations,
                                 common_random_numbers=common_random_numbers,
-                                episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset)
+                                episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset,
+                                zero_policy=zero_policy)
         super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
-                         zero_policy=zero_policy, logger=logger, log_interval=log_interval,
+                         zero_policy=self.config.zero_policy, logger=logger, log_interval=log_interval,
                          progress_bar=progress_bar, task=task)
 
     def _make_searcher(self, theta, obs_dim, seed):
