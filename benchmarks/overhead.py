@@ -3,8 +3,9 @@
     python -m benchmarks.overhead [--n-traj 64] [--horizon 200] [--repeats 15]
 
 One update = per-trajectory scores (or the surrogate's backward pass) + the estimator +
-``set_ascent_grad`` + an Adam step, for a Gaussian MLP policy (2 hidden layers x 64, tanh,
-state-independent log-std) with obs dim 17 and act dim 6 (HalfCheetah's sizes), on 64
+``set_ascent_grad`` + an Adam step, for a Gaussian MLP policy (a plain ``nn.Sequential`` mean,
+2 hidden layers x 64, tanh, unit std through ``make_log_prob_fn``'s ``dist_fn``) with obs dim 17
+and act dim 6 (HalfCheetah's sizes), on 64
 trajectories of 200 steps. The data are synthetic (standard-normal observations, actions
 sampled from the policy, standard-normal rewards): the cost does not depend on where the
 numbers come from. One thread; configurations are timed round-robin, so drift on a shared
@@ -18,9 +19,9 @@ import time
 
 import numpy as np
 import torch
+from torch import nn
 
 from pg_ext.core.score import (
-    MLPGaussianPolicy,
     TrajectoryBatch,
     make_log_prob_fn,
     policy_gradient,
@@ -52,14 +53,18 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     obs_dim, act_dim = 17, 6
-    policy = MLPGaussianPolicy(obs_dim, act_dim, hidden_sizes=(64, 64), activation="tanh")
+    policy = nn.Sequential(nn.Linear(obs_dim, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, act_dim))
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
-    log_prob_fn = make_log_prob_fn(policy)
+
+    def distribution(mean):
+        return torch.distributions.Independent(torch.distributions.Normal(mean, torch.ones_like(mean)), 1)
+
+    log_prob_fn = make_log_prob_fn(policy, dist_fn=distribution)
 
     # synthetic batch (see the module docstring)
     obs = torch.randn(args.n_traj, args.horizon, obs_dim)
     with torch.no_grad():
-        actions = policy(obs).sample()
+        actions = distribution(policy(obs)).sample()
     rewards = torch.randn(args.n_traj, args.horizon)
     batch = TrajectoryBatch(obs, actions, rewards)
 

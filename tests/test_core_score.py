@@ -14,14 +14,12 @@ import torch
 from pg_ext.core.score import (
     BASELINES,
     LinearGaussianPolicy,
-    MLPGaussianPolicy,
     ParamLayout,
     TrajectoryBatch,
     make_log_prob_fn,
     mean_baseline_weights,
     optimal_baseline,
     optimal_baseline_leave_one_out,
-    per_step_scores,
     policy_gradient,
     policy_parameters,
     scores_and_weighted_scores,
@@ -90,11 +88,25 @@ def test_trajectory_score_learned_std_and_bias_closed_form():
     torch.testing.assert_close(S["log_std"], (resid**2 / s2 - 1).sum(1), rtol=1e-12, atol=1e-12)
 
 
-def test_weighted_and_paired_scores_match_loop_and_per_step():
-    """sum_k w_k grad log pi (reward-to-go summand) from vmap, the 2-cotangent pair, the
-    (n, T, p) per-step matrix and a loop reference all agree (MLP policy: the generic path)."""
+class _MLPGaussian(torch.nn.Module):
+    """A diagonal Gaussian: an MLP mean (a plain nn.Sequential) and a learned state-independent log-std."""
+
+    def __init__(self):
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 8), torch.nn.Tanh(),
+                                       torch.nn.Linear(8, 2))
+        self.log_std = torch.nn.Parameter(torch.zeros(2))
+
+    def forward(self, obs):
+        mean = self.net(obs)
+        return torch.distributions.Independent(torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean)), 1)
+
+
+def test_weighted_and_paired_scores_match_loop():
+    """sum_k w_k grad log pi (reward-to-go summand) from vmap, the 2-cotangent pair and a loop
+    reference all agree (MLP policy: the generic path)."""
     torch.manual_seed(0)
-    pol = MLPGaussianPolicy(4, 2, hidden_sizes=(8, 8)).double()
+    pol = _MLPGaussian().double()
     obs = torch.randn(3, 6, 4, dtype=F64)
     with torch.no_grad():
         actions = pol(obs).sample()
@@ -107,9 +119,7 @@ def test_weighted_and_paired_scores_match_loop_and_per_step():
     S2, H2 = scores_and_weighted_scores(lp, params, obs, actions, w)
     torch.testing.assert_close(H2, ref, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(S2, trajectory_scores(lp, params, obs, actions), rtol=1e-10, atol=1e-10)
-    steps = per_step_scores(lp, params, obs, actions)
-    assert steps.shape == (3, 6, layout.size)
-    torch.testing.assert_close(torch.einsum("ntp,nt->np", steps, w), ref, rtol=1e-10, atol=1e-10)
+    assert H.shape == (3, layout.size)
 
 
 def test_mask_drops_padding_even_if_it_holds_nan():

@@ -23,7 +23,6 @@ from pg_ext.core.search import (
     coordinate_perturbations,
     direction_indices,
     extra_noise_schedule,
-    finite_difference_gradient,
     least_squares_gradient,
     noise_vector,
     paired_env_seeds,
@@ -159,15 +158,12 @@ def test_rollout_helper_matches_the_exact_return_and_is_reproducible():
 
 def test_central_differences_match_the_exact_dean_gradient():
     eps = 1e-5  # error O(eps^2) is ~1e-7 relative here; roundoff ~1e-10
-    gradient = finite_difference_gradient(exact_objective, THETA, eps)
-    assert np.max(np.abs(gradient - EXACT_GRADIENT)) <= 1e-6 * GRAD_NORM
-    # the same from precomputed J(theta +/- eps e_i)
     plus, minus = coordinate_perturbations(THETA, eps)
     np.testing.assert_allclose(plus - minus, 2 * eps * np.eye(P), atol=1e-15)
-    precomputed = central_difference_gradient(
+    gradient = central_difference_gradient(
         [exact_objective(t) for t in plus], [exact_objective(t) for t in minus], eps
     )
-    np.testing.assert_array_equal(precomputed, gradient)
+    assert np.max(np.abs(gradient - EXACT_GRADIENT)) <= 1e-6 * GRAD_NORM
     # coordinate directions xi_i = eps e_i turn antithetic (8.6) into exactly these differences
     np.testing.assert_allclose(
         antithetic_least_squares_gradient(eps * np.eye(P), [exact_objective(t) for t in plus],
@@ -180,7 +176,9 @@ def test_central_differences_are_exact_for_a_quadratic_at_any_step():
     A = np.array([[2.0, 0.5], [0.5, 1.0]])
     b = np.array([1.0, -3.0])
     theta = np.array([0.3, -0.7])
-    gradient = finite_difference_gradient(lambda t: -0.5 * t @ A @ t + b @ t, theta, eps=0.5)
+    plus, minus = coordinate_perturbations(theta, 0.5)
+    objective = lambda t: -0.5 * t @ A @ t + b @ t  # noqa: E731
+    gradient = central_difference_gradient([objective(t) for t in plus], [objective(t) for t in minus], 0.5)
     np.testing.assert_allclose(gradient, b - A @ theta, atol=1e-12)
 
 

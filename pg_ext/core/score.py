@@ -10,8 +10,7 @@ The pieces, in the order a reader of the chapter meets them:
 - :func:`trajectory_scores` is the per-trajectory summed score
   g(tau) = sum_k grad log u_theta(u_k | x_k) (8.9), one ``vmap(grad)`` over trajectories;
   :func:`weighted_trajectory_scores` the per-trajectory sum_k w_k grad log u_theta(u_k | x_k)
-  that the reward-to-go form (8.11, 8.12) needs; :func:`per_step_scores` the full
-  ``(n, T, p)`` score matrix when a caller really needs it;
+  that the reward-to-go form (8.11, 8.12) needs;
 - baselines: :func:`mean_baseline_weights`, :func:`optimal_baseline` and its
   leave-one-out twin; :func:`policy_gradient` ties everything together.
 
@@ -41,7 +40,6 @@ from pg_ext.core.returns import discounted_return, reward_to_go
 
 __all__ = [
     "LinearGaussianPolicy",
-    "MLPGaussianPolicy",
     "ParamLayout",
     "TrajectoryBatch",
     "PolicyGradient",
@@ -53,7 +51,6 @@ __all__ = [
     "trajectory_scores",
     "weighted_trajectory_scores",
     "scores_and_weighted_scores",
-    "per_step_scores",
     "step_weights",
     "mean_baseline_weights",
     "optimal_baseline",
@@ -70,15 +67,6 @@ LogProbFn = Callable[[Mapping[str, torch.Tensor], torch.Tensor, torch.Tensor], t
 
 
 # --------------------------------------------------------------------------- policies
-
-
-def _activation(activation) -> type[nn.Module]:
-    if isinstance(activation, str):
-        table = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU, "silu": nn.SiLU}
-        if activation not in table:
-            raise ValueError(f"unknown activation {activation!r}; known: {sorted(table)}")
-        return table[activation]
-    return activation
 
 
 class LinearGaussianPolicy(nn.Module):
@@ -121,35 +109,6 @@ class LinearGaussianPolicy(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.distributions.Distribution:
         mean = self.mean(obs)
-        std = self.log_std.exp().expand_as(mean)
-        return torch.distributions.Independent(torch.distributions.Normal(mean, std, validate_args=False), 1)
-
-
-class MLPGaussianPolicy(nn.Module):
-    """Diagonal Gaussian policy with an MLP mean and a state-independent learned log-std.
-
-    :param obs_dim: observation dimension.
-    :param act_dim: action dimension.
-    :param hidden_sizes: widths of the hidden layers.
-    :param activation: ``"tanh"``, ``"relu"``, ... or an ``nn.Module`` class.
-    :param log_std_init: initial log standard deviation.
-    """
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
-                 activation="tanh", log_std_init: float = 0.0):
-        super().__init__()
-        act = _activation(activation)
-        layers: list[nn.Module] = []
-        last = obs_dim
-        for h in hidden_sizes:
-            layers += [nn.Linear(last, h), act()]
-            last = h
-        layers.append(nn.Linear(last, act_dim))
-        self.net = nn.Sequential(*layers)
-        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
-
-    def forward(self, obs: torch.Tensor) -> torch.distributions.Distribution:
-        mean = self.net(obs)
         std = self.log_std.exp().expand_as(mean)
         return torch.distributions.Independent(torch.distributions.Normal(mean, std, validate_args=False), 1)
 
@@ -294,25 +253,6 @@ def scores_and_weighted_scores(log_prob_fn: LogProbFn, params: Mapping[str, torc
     g, h = vmap(both, in_dims=(None, 0, 0, 0, 0))(params, obs, actions, m, weights * m)
     layout = ParamLayout.of(params)
     return layout.flatten(g, batch_dims=1), layout.flatten(h, batch_dims=1)
-
-
-def per_step_scores(log_prob_fn: LogProbFn, params: Mapping[str, torch.Tensor], obs: torch.Tensor,
-                    actions: torch.Tensor) -> torch.Tensor:
-    """The per-step score matrix grad log u_theta(u_k | x_k) for every step, shape ``(n, T, p)``.
-
-    A ``vmap`` over all n*T steps of ``grad`` of one step's log-likelihood: the FLOPs of one
-    batched backward pass, but memory n*T*p. The estimators below never need it (they use
-    :func:`weighted_trajectory_scores`, which contracts over time inside the backward pass);
-    it is here for per-time-step diagnostics and baselines.
-    """
-    n, T = obs.shape[:2]
-
-    def step_logp(p, o, a):
-        return log_prob_fn(p, o[None], a[None])[0]
-
-    g = vmap(grad(step_logp), in_dims=(None, 0, 0))(params, obs.reshape(n * T, *obs.shape[2:]),
-                                                    actions.reshape(n * T, *actions.shape[2:]))
-    return ParamLayout.of(params).flatten(g, batch_dims=1).reshape(n, T, -1)
 
 
 # --------------------------------------------------------------------------- batches

@@ -8,8 +8,8 @@ pieces:
   ``(seed, index)``, so workers exchange integers, never vectors;
 - :func:`paired_env_seeds`: common random numbers for the rollouts of theta + xi and
   theta - xi;
-- :func:`coordinate_perturbations`, :func:`central_difference_gradient`,
-  :func:`finite_difference_gradient`: the chapter's coordinate-wise central differences;
+- :func:`coordinate_perturbations`, :func:`central_difference_gradient`: the chapter's
+  coordinate-wise central differences;
 - :func:`least_squares_gradient`, :func:`antithetic_least_squares_gradient`: (8.6);
 - :func:`select_top_directions`, :func:`return_std`, :func:`ars_update_direction`: the
   refinements of ARS (Mania, Guy & Recht 2018, arXiv:1803.07055);
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -220,18 +220,6 @@ def central_difference_gradient(returns_plus, returns_minus, eps: float) -> np.n
     if not (eps > 0 and math.isfinite(eps)):
         raise ValueError(f"eps must be a positive finite step; got {eps}")
     return (returns_plus - returns_minus) / (2.0 * eps)
-
-
-def finite_difference_gradient(objective: Callable[[np.ndarray], float], theta, eps: float) -> np.ndarray:
-    """Central finite-difference gradient of a black-box ``objective(theta) -> float`` (section 8.2).
-
-    Evaluates the objective at the 2p points of :func:`coordinate_perturbations` (p
-    antithetic pairs) and applies :func:`central_difference_gradient`.
-    """
-    plus, minus = coordinate_perturbations(theta, eps)
-    returns_plus = np.array([float(objective(row)) for row in plus])
-    returns_minus = np.array([float(objective(row)) for row in minus])
-    return central_difference_gradient(returns_plus, returns_minus, eps)
 
 
 # --------------------------------------------------------------------------------------
