@@ -1,34 +1,33 @@
-"""pg_ext.sb3.PG and pg_ext.sb3.QVAC as SB3 algorithms: runs, rollouts, save/load, determinism,
-callbacks, logging, the glue adding no math, bad input, learning.
-
-Modeled on SB3's tests/test_run.py and tests/test_save_load.py, with tiny budgets.
+"""pg_ext.sb3.PG and pg_ext.sb3.QVAC as SB3 algorithms: what is particular to them (runs of each
+option, rollouts, resumed training, VecNormalize, the glue adding no math, bad hyperparameters,
+learning). The SB3 contract they share with CEM and LSRS is in test_sb3_contract.py.
 """
 
 import copy
-import csv
 import os
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium import spaces
+from helpers_sb3 import CARTPOLE, PENDULUM, CountingCallback, state_equal
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
-    CheckpointCallback,
     EvalCallback,
     StopTrainingOnRewardThreshold,
 )
-from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize
 
 from pg_ext.core.critics import advantage
 from pg_ext.core.returns import reward_to_go
-from pg_ext.core.score import TrajectoryBatch, make_log_prob_fn, policy_gradient, policy_parameters, \
-    weighted_trajectory_scores
+from pg_ext.core.score import (
+    TrajectoryBatch,
+    make_log_prob_fn,
+    policy_gradient,
+    policy_parameters,
+    weighted_trajectory_scores,
+)
 from pg_ext.envs import make_vec_env
 from pg_ext.sb3.ac_policies import LinearActorPolicy
 from pg_ext.sb3.pg import PG
@@ -36,7 +35,6 @@ from pg_ext.sb3.qvac import QVAC
 
 torch.set_num_threads(1)
 
-PENDULUM, CARTPOLE = "classic/Pendulum-v1", "classic/CartPole-v1"
 TINY = dict(n_steps=40, n_critic_epochs=2, critic_batch_size=64)
 
 
@@ -46,31 +44,6 @@ def _env(task=PENDULUM, n_envs=2, seed=0):
 
 def _flat(model):
     return torch.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).clone()
-
-
-def _state_equal(a, b):
-    """Nested state dicts (tensors, lists, dicts, numbers) are exactly equal."""
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.shape == b.shape and torch.equal(a.cpu(), b.cpu())
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_state_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_state_equal(x, y) for x, y in zip(a, b))
-    return a == b
-
-
-class CountingCallback(BaseCallback):
-    def __init__(self):
-        super().__init__()
-        self.steps = 0
-        self.rollouts = 0
-
-    def _on_rollout_start(self) -> None:
-        self.rollouts += 1
-
-    def _on_step(self) -> bool:
-        self.steps += 1
-        return True
 
 
 # --------------------------------------------------------------------------- runs
@@ -208,61 +181,9 @@ def test_rollouts_are_whole_episodes():
     assert model.num_timesteps == 3 * max(sum(len(s) for s in buf.segments if s.env_index == i) for i in range(3))
 
 
-# --------------------------------------------------------------------------- predict
-
-
-@pytest.mark.parametrize("cls", [PG, QVAC])
-@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
-def test_predict_single_and_batched(cls, task):
-    env = _env(task)
-    model = cls("MlpPolicy", env, seed=0, **TINY)
-    obs = env.reset()
-    batched, _ = model.predict(obs, deterministic=True)
-    single, _ = model.predict(obs[0], deterministic=True)
-    assert batched.shape == (2, *env.action_space.shape)
-    assert single.shape == env.action_space.shape
-    np.testing.assert_allclose(batched[0], single, rtol=1e-5, atol=1e-6)
-    assert env.action_space.contains(single.astype(env.action_space.dtype))
-    stochastic, _ = model.predict(obs, deterministic=False)
-    assert stochastic.shape == batched.shape
-
-
 # --------------------------------------------------------------------------- save / load
-
-
-def _check_same(a, b, env):
-    obs = env.reset()
-    for name in a.get_parameters():
-        assert _state_equal(a.get_parameters()[name], b.get_parameters()[name]), name
-    np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
-
-
-@pytest.mark.parametrize("cls,kwargs", [(PG, dict(baseline="value")), (PG, dict(baseline="optimal")),
-                                        (QVAC, dict(consistency_coef=0.1))])
-@pytest.mark.parametrize("task", [PENDULUM, CARTPOLE])
-def test_save_load(tmp_path, cls, kwargs, task):
-    model = cls("MlpPolicy", _env(task), seed=0, **kwargs, **TINY)
-    model.learn(150)
-    path = tmp_path / "model.zip"
-    model.save(path)
-    loaded = cls.load(path, env=_env(task, seed=5))
-    _check_same(model, loaded, _env(task))
-    assert loaded.get_env() is not None and loaded.num_timesteps == model.num_timesteps
-    for k, v in kwargs.items():
-        assert getattr(loaded, k) == v
-    if cls is QVAC or kwargs.get("baseline") == "value":
-        for name in ["v_critic", "v_optimizer"] + (["q_critic", "q_optimizer"] if cls is QVAC else []):
-            assert _state_equal(getattr(model, name).state_dict(), getattr(loaded, name).state_dict()), name
-    assert _state_equal(model.policy.optimizer.state_dict(), loaded.policy.optimizer.state_dict())
-    before = _flat(loaded)
-    n = loaded.num_timesteps
-    loaded.learn(100, reset_num_timesteps=False)
-    assert loaded.num_timesteps >= n + 100
-    assert not torch.equal(before, _flat(loaded))
-    # without an env: predictions only
-    bare = cls.load(path)
-    assert bare.get_env() is None
-    _check_same(model, bare, _env(task))
+# (the round trip, set_env, get/set_parameters, callbacks, logging, bad spaces, NaN rewards:
+# test_sb3_contract.py)
 
 
 @pytest.mark.parametrize("cls,kwargs", [(PG, dict(baseline="value")), (PG, dict(baseline="optimal")),
@@ -283,76 +204,13 @@ def test_continued_training_equals_uninterrupted(tmp_path, cls, kwargs, task):
     resumed.learn(1, reset_num_timesteps=False)
     assert resumed._n_updates == 2 and resumed.num_timesteps == straight.num_timesteps
     for name, state in straight.get_parameters().items():
-        assert _state_equal(state, resumed.get_parameters()[name]), name
+        assert state_equal(state, resumed.get_parameters()[name]), name
     obs = _env(task).reset()
     np.testing.assert_array_equal(straight.predict(obs, deterministic=True)[0],
                                   resumed.predict(obs, deterministic=True)[0])
 
 
-def test_get_set_parameters_and_env():
-    a = QVAC("MlpPolicy", _env(CARTPOLE), seed=0, **TINY)
-    a.learn(100)
-    b = QVAC("MlpPolicy", _env(CARTPOLE), seed=1, **TINY)
-    params = a.get_parameters()
-    assert {"policy", "policy.optimizer", "q_critic", "v_critic", "q_optimizer", "v_optimizer", "rng"} <= set(params)
-    b.set_parameters(params)
-    _check_same(a, b, _env(CARTPOLE))
-    b.set_parameters({"policy": a.policy.state_dict()}, exact_match=False)
-    new_env = _env(CARTPOLE, seed=4)
-    b.set_env(new_env)
-    assert b.get_env() is new_env
-    b.learn(100)
-    with pytest.raises(ValueError):
-        b.set_env(_env(PENDULUM))  # other spaces
-    # load() takes any number of envs
-    a.save(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"qvac_{os.getpid()}.zip"))
-    c = QVAC.load(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"qvac_{os.getpid()}.zip"), env=_env(CARTPOLE, 3))
-    assert c.n_envs == 3
-    c.learn(100)
-
-
-# --------------------------------------------------------------------------- callbacks, logging, VecNormalize
-
-
-@pytest.mark.parametrize("cls", [PG, QVAC])
-def test_counting_callback_one_on_step_per_vecenv_step(cls):
-    cb = CountingCallback()
-    model = cls("MlpPolicy", _env(CARTPOLE, 2), seed=0, **TINY)
-    model.learn(300, callback=cb)
-    assert cb.steps * 2 == model.num_timesteps
-    assert cb.rollouts == model._n_updates
-
-
-@pytest.mark.parametrize("cls", [PG, QVAC])
-def test_eval_callback_stops_training(tmp_path, cls):
-    stop = StopTrainingOnRewardThreshold(reward_threshold=-1e9, verbose=0)
-    eval_cb = EvalCallback(_env(PENDULUM, 1, seed=9), callback_on_new_best=stop, eval_freq=30, n_eval_episodes=1,
-                           verbose=0)
-    ckpt = CheckpointCallback(save_freq=20, save_path=str(tmp_path / "ckpt"), name_prefix="m")
-    model = cls("MlpPolicy", _env(PENDULUM, 2), seed=0, **TINY)
-    model.learn(10_000, callback=CallbackList([ckpt, eval_cb]))
-    assert model.num_timesteps == 60  # stopped at the first evaluation, step 30 of 2 envs
-    assert eval_cb.best_mean_reward > -1e9
-    saved = sorted(os.listdir(tmp_path / "ckpt"))
-    assert saved and cls.load(tmp_path / "ckpt" / saved[0]).policy is not None
-
-
-@pytest.mark.parametrize("cls,kwargs,keys", [
-    (PG, dict(baseline="value"), ["train/policy_grad_norm", "train/baseline", "train/value_loss", "train/entropy",
-                                  "train/std", "train/learning_rate"]),
-    (QVAC, dict(consistency_coef=0.1), ["train/policy_grad_norm", "train/q_loss", "train/v_loss",
-                                        "train/consistency", "train/advantage_mean", "train/entropy", "train/std"]),
-])
-@pytest.mark.filterwarnings("ignore:rich is experimental")
-def test_logging(tmp_path, cls, kwargs, keys):
-    model = cls("MlpPolicy", _env(PENDULUM, 2), seed=0, **kwargs, **TINY)
-    model.set_logger(configure(str(tmp_path), ["csv"]))
-    model.learn(600, log_interval=1, progress_bar=True, tb_log_name="run")
-    with open(tmp_path / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert rows
-    for key in keys + ["rollout/ep_rew_mean", "time/total_timesteps"]:
-        assert key in rows[-1] and rows[-1][key] != "", key
+# --------------------------------------------------------------------------- VecNormalize
 
 
 @pytest.mark.parametrize("cls", [PG, QVAC])
@@ -421,7 +279,7 @@ def test_qvac_update_is_core_advantage_gradient(task, normalize):
     q_before = copy.deepcopy(model.q_critic.state_dict())
     before = _flat(model)
     model.train()
-    assert not _state_equal(q_before, model.q_critic.state_dict())  # the critics were fitted first
+    assert not state_equal(q_before, model.q_critic.state_dict())  # the critics were fitted first
     # (8.17) with the fitted critics, on every stored segment, by hand
     segs = model.rollout_buffer.segments
     T = max(len(s) for s in segs)
@@ -522,51 +380,6 @@ def test_qvac_names_bad_surrogate_options(kwargs, message):
 # --------------------------------------------------------------------------- bad input
 
 
-class _SpaceEnv(gym.Env):
-    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-
-    def __init__(self, action_space):
-        self.action_space = action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(2, np.float32), {}
-
-    def step(self, action):
-        return np.zeros(2, np.float32), 0.0, False, True, {}
-
-
-class _NaNRewardEnv(gym.Wrapper):
-    def __init__(self, env, at: int = 7):
-        super().__init__(env)
-        self.at, self.t = at, 0
-
-    def reset(self, **kw):
-        self.t = 0
-        return self.env.reset(**kw)
-
-    def step(self, action):
-        obs, r, term, trunc, info = self.env.step(action)
-        self.t += 1
-        return obs, (float("nan") if self.t == self.at else r), term, trunc, info
-
-
-@pytest.mark.parametrize("cls", [PG, QVAC])
-@pytest.mark.parametrize("space,name", [(spaces.Dict({"a": spaces.Discrete(2)}), "Dict"),
-                                        (spaces.MultiBinary(3), "MultiBinary")])
-def test_unsupported_action_space(cls, space, name):
-    with pytest.raises(ValueError, match=rf"{cls.__name__}.*{name}"):
-        cls("MlpPolicy", DummyVecEnv([lambda: _SpaceEnv(space)]))
-
-
-@pytest.mark.parametrize("cls", [PG, QVAC])
-def test_nan_reward_names_the_step(cls):
-    env = sb3_make_vec_env("Pendulum-v1", n_envs=2, seed=0, wrapper_class=_NaNRewardEnv)
-    model = cls("MlpPolicy", env, seed=0, **TINY)
-    with pytest.raises(ValueError, match=r"non-finite reward nan from env 0 \(task Pendulum-v1.*step 7 of its episode"):
-        model.learn(200)
-
-
 def test_bad_hyperparameters():
     with pytest.raises(ValueError, match="baseline"):
         PG("MlpPolicy", _env(), baseline="median")
@@ -586,8 +399,7 @@ def test_bad_hyperparameters():
 def test_pg_solves_cartpole():
     """PG (optimal baseline, reward-to-go) solves CartPole-v1: mean return >= 475 over 10
     deterministic episodes of a fresh env, within 150k env steps (8 envs, n_steps 250,
-    Adam 1e-2). Training stops once an EvalCallback sees a 10-episode mean >= 490.
-    Measured (seeds 0-4): solved after 32k-52k env steps, 5-13 s wall."""
+    Adam 1e-2). Training stops once an EvalCallback sees a 10-episode mean >= 490."""
     env = make_vec_env(CARTPOLE, 8, seed=0)
     stop = StopTrainingOnRewardThreshold(reward_threshold=490, verbose=0)
     eval_cb = EvalCallback(make_vec_env(CARTPOLE, 1, seed=100), callback_on_new_best=stop, eval_freq=1000,
@@ -601,7 +413,7 @@ def test_pg_solves_cartpole():
 def test_qvac_learns_lqr():
     """QVAC with quadratic critics (exact for LQR) and the linear policy u ~ N(K x, sigma^2) on
     lqr/dean: the exact return J(K) of the learned gain is better than -30 after 8000 env steps
-    (K = 0: -64.2; the Riccati optimum: -11.9). Measured (seeds 0-4): -19.7 to -24.4, 2-7 s."""
+    (K = 0: -64.2; the Riccati optimum: -11.9)."""
     from pg_ext.envs import DEAN
 
     model = QVAC("LinearPolicy", make_vec_env("lqr/dean", 4, seed=0), learning_rate=0.01, n_steps=100,
@@ -617,14 +429,10 @@ def test_qvac_learns_pendulum():
     """QVAC with the chapter's critics (MLP q by (8.14), v by (8.16), 10 epochs of 64-sample SGD)
     and an actor that takes 10 passes of 64-sample clipped-surrogate steps per rollout (PPO's
     update sizes: 4 envs x 1024 steps, Adam 1e-3, gamma 0.9) on Pendulum-v1: mean over 10
-    deterministic episodes >= -400 after 49,152 env steps (12 updates). The untrained policy:
-    about -1200; SB3's PPO with the zoo's settings (no gSDE) measured -118 at 53k here.
-
-    Measured: this test -132.1, 48-50 s on an idle core. The same settings trained in 16k-step
-    learn() calls, evaluated between them (not bit-identical to one call): seed 0 -92.4
-    (-131.7 at 32k steps), seed 1 -131.1 (-130.7 at 32k); with critic_target="lambda"
-    (lambda 0.95): -131.5 and -128.4. With one (8.17) step per rollout (the defaults) QVAC
-    stayed at -1100 to -1400 in 100k-1M steps."""
+    deterministic episodes >= -400 after 49,152 env steps (12 updates); the untrained policy is
+    far below the bar. With one (8.17) step per rollout (the defaults) QVAC does not learn
+    Pendulum in 1M steps: the clipped-surrogate passes are what this test needs. Measured
+    returns: README and benchmarks/results/."""
     model = QVAC("MlpPolicy", make_vec_env(PENDULUM, 4, seed=0), gamma=0.9, rollout="steps", n_steps=1024,
                  n_critic_epochs=10, critic_batch_size=64, critic_learning_rate=1e-3, learning_rate=1e-3,
                  n_actor_epochs=10, actor_batch_size=64, clip_range=0.2, max_grad_norm=0.5,

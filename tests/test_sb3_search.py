@@ -1,16 +1,18 @@
-"""pg_ext.sb3.CEM and pg_ext.sb3.LSRS as SB3 algorithms: runs, callbacks, save/load, determinism, errors, learning.
-
-Modeled on SB3's tests/test_run.py and tests/test_save_load.py, with tiny budgets.
+"""pg_ext.sb3.CEM and pg_ext.sb3.LSRS as SB3 algorithms: what is particular to the searches (their
+policies, fast path, populations and callbacks, search state in save/load, determinism, workers,
+errors, learning). The SB3 contract they share with PG and QVAC is in test_sb3_contract.py.
 """
 
 import gymnasium as gym
+import helpers_sb3
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import BaseCallback, EvalCallback, StopTrainingOnRewardThreshold
+from helpers_sb3 import NanRewardAt
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from pg_ext.core.population import EvaluationError, LinearPolicyHead, TorchPolicyHead
 from pg_ext.envs import DEAN, make_vec_env
@@ -31,20 +33,16 @@ def _model(cls, env, seed=0, **kwargs):
     return cls(kwargs.pop("policy", "LinearPolicy"), env, seed=seed, **{**SMALL[cls], **kwargs})
 
 
-class CountingCallback(BaseCallback):
-    """Counts on_step calls, records the policy's parameters at every population start."""
+class CountingCallback(helpers_sb3.CountingCallback):
+    """Also records the policy's parameters at every population start."""
 
     def __init__(self):
         super().__init__()
-        self.steps = 0
         self.thetas = []
 
     def _on_rollout_start(self) -> None:
+        super()._on_rollout_start()
         self.thetas.append(self.model.policy.get_flat_parameters())
-
-    def _on_step(self) -> bool:
-        self.steps += 1
-        return True
 
 
 class StopAfter(BaseCallback):
@@ -56,56 +54,12 @@ class StopAfter(BaseCallback):
         return self.n_calls < self.n
 
 
-class VecStepCounter(VecEnvWrapper):
-    """Counts vec_env.step calls (and, being a VecEnvWrapper, forces the VecEnv path)."""
-
-    def __init__(self, venv):
-        super().__init__(venv)
-        self.calls = 0
-
-    def reset(self):
-        return self.venv.reset()
-
-    def step_wait(self):
-        self.calls += 1
-        return self.venv.step_wait()
-
-
 class EnvStepCounter(gym.Wrapper):
     total = 0  # over all instances
 
     def step(self, action):
         EnvStepCounter.total += 1
         return self.env.step(action)
-
-
-class NanRewardAt(gym.Wrapper):
-    """The 7th step of every episode returns a NaN reward."""
-
-    def reset(self, **kwargs):
-        self.t = 0
-        return self.env.reset(**kwargs)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.t += 1
-        return obs, (float("nan") if self.t == 7 else reward), terminated, truncated, info
-
-
-class ActionSpaceEnv(gym.Env):
-    """A 2-d observation and any action space, for the space checks."""
-
-    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-
-    def __init__(self, action_space):
-        self.action_space = action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(2, np.float32), {}
-
-    def step(self, action):
-        return np.zeros(2, np.float32), 0.0, False, True, {}
 
 
 def _cost(model) -> float:
@@ -133,22 +87,11 @@ def _assert_states_equal(a: dict, b: dict) -> None:
 
 @pytest.mark.parametrize("cls", [LSRS, CEM])
 @pytest.mark.parametrize("task", ["classic/Pendulum-v1", "classic/CartPole-v1"])
-@pytest.mark.parametrize("policy", ["LinearPolicy", "MlpPolicy"])
-def test_runs_on_continuous_and_discrete_tasks(cls, task, policy):
-    env = make_vec_env(task, n_envs=2, seed=0)
-    model = _model(cls, env, policy=policy, policy_kwargs=dict(net_arch=[8]) if policy == "MlpPolicy" else None)
-    model.learn(600)
+def test_linear_policy_runs_on_continuous_and_discrete_tasks(cls, task):
+    """(MlpPolicy, predict and the rest of the SB3 contract: test_sb3_contract.py.)"""
+    model = _model(cls, make_vec_env(task, n_envs=2, seed=0)).learn(600)
     assert model.num_timesteps >= 600 and model.searcher.iteration >= 1
     assert len(model.ep_info_buffer) > 0
-    obs = env.reset()
-    actions, _ = model.predict(obs, deterministic=True)  # batched
-    action, _ = model.predict(obs[0], deterministic=True)  # single
-    assert actions.shape == (2, *env.action_space.shape) and action.shape == env.action_space.shape
-    assert all(env.action_space.contains(a) for a in actions)
-    # a batched and a single forward may take different BLAS kernels: equal to rounding
-    np.testing.assert_allclose(actions[0], action, rtol=1e-6, atol=1e-7)
-
-
 def test_policy_aliases_and_supported_spaces():
     assert set(LSRS.policy_aliases) == set(CEM.policy_aliases) == {"LinearPolicy", "MlpPolicy"}
     assert LSRS.policy_aliases["LinearPolicy"] is LinearPolicy and CEM.policy_aliases["MlpPolicy"] is MlpPolicy
@@ -186,18 +129,11 @@ def test_squash_output_maps_into_the_bounds_and_needs_them():
         LSRS("MlpPolicy", "lqr/dean", policy_kwargs=dict(squash_output=True))
 
 
-def test_env_given_as_a_task_id_or_gymnasium_id_and_set_env():
+def test_a_task_id_is_the_workers_env_and_a_gymnasium_id_works_too():
     model = CEM("LinearPolicy", "lqr/dean", seed=0, **SMALL[CEM])
     assert model.get_env().num_envs == 1 and model.worker_env == "lqr/dean"
     model.learn(200)
-    gym_model = LSRS("LinearPolicy", "CartPole-v1", seed=0, **SMALL[LSRS])
-    gym_model.learn(100)
-    new_env = make_vec_env("lqr/dean", n_envs=1, seed=3)
-    model.set_env(new_env)
-    assert model.get_env() is new_env
-    model.learn(200, reset_num_timesteps=False)
-    with pytest.raises(ValueError):  # a different space
-        model.set_env(make_vec_env("classic/Pendulum-v1", n_envs=1))
+    LSRS("LinearPolicy", "CartPole-v1", seed=0, **SMALL[LSRS]).learn(100)
 
 
 def test_cem_common_random_numbers_share_the_env_seeds_across_candidates():
@@ -240,15 +176,6 @@ def test_vec_normalize_is_used_and_its_statistics_kept():
 
 
 @pytest.mark.parametrize("cls", [LSRS, CEM])
-def test_one_on_step_per_vec_env_step_on_the_vec_env_path(cls):
-    env = VecStepCounter(make_vec_env("classic/CartPole-v1", n_envs=2, seed=0))
-    counter = CountingCallback()
-    model = _model(cls, env).learn(300, callback=counter)
-    assert counter.steps == env.calls > 0
-    assert model.num_timesteps == 2 * env.calls
-
-
-@pytest.mark.parametrize("cls", [LSRS, CEM])
 def test_one_on_step_per_env_step_on_the_fast_path(cls):
     env = make_vec_env("classic/CartPole-v1", n_envs=2, seed=0, wrapper_class=EnvStepCounter)
     assert type(env) is DummyVecEnv
@@ -268,17 +195,6 @@ def test_a_callback_returning_false_stops_training_and_drops_the_population(eval
     np.testing.assert_array_equal(model.policy.get_flat_parameters(), 0.0)
 
 
-@pytest.mark.parametrize("cls", [LSRS, CEM])
-def test_eval_callback_with_reward_threshold_stops_training(cls):
-    eval_env = make_vec_env("classic/CartPole-v1", n_envs=1, seed=10)
-    stop = StopTrainingOnRewardThreshold(reward_threshold=5.0)  # reached at the first evaluation
-    eval_cb = EvalCallback(eval_env, callback_on_new_best=stop, eval_freq=100, n_eval_episodes=2, verbose=0)
-    model = _model(cls, make_vec_env("classic/CartPole-v1", n_envs=2, seed=0))
-    model.learn(50_000, callback=eval_cb)
-    assert eval_cb.n_calls == 100 and model.num_timesteps == 100
-    assert eval_cb.best_mean_reward >= 5.0
-
-
 def test_checkpoint_callback_saves_loadable_models_mid_population(tmp_path):
     from stable_baselines3.common.callbacks import CheckpointCallback
 
@@ -288,29 +204,6 @@ def test_checkpoint_callback_saves_loadable_models_mid_population(tmp_path):
     assert len(list(tmp_path.glob("cem_*_steps.zip"))) == 5
     first = CEM.load(tmp_path / "cem_300_steps.zip")
     assert first.num_timesteps == 300 and first.searcher.iteration == 0  # saved inside the first population
-
-
-def test_logger_records_rollout_and_train_keys():
-    from stable_baselines3.common.logger import configure
-
-    model = _model(LSRS, make_vec_env("classic/Pendulum-v1", n_envs=2, seed=0))
-    model.set_logger(configure(None, []))
-    dumped = []
-    original = model.logger.dump
-
-    def dump(step=0):
-        dumped.append(dict(model.logger.name_to_value))
-        original(step)
-
-    model.logger.dump = dump
-    model.learn(1600, log_interval=1, progress_bar=False)
-    keys = set(dumped[-1])
-    assert {"rollout/ep_rew_mean", "train/step_norm", "train/noise_std", "train/return_std", "train/iteration",
-            "time/total_timesteps"} <= keys
-
-
-def test_progress_bar_runs():
-    _model(CEM, make_vec_env("classic/Pendulum-v1", n_envs=2, seed=0)).learn(800, progress_bar=True)
 
 
 # ------------------------------------------------------------------------------------
@@ -328,12 +221,8 @@ def test_save_load_round_trip_and_continued_training(cls, evaluation, tmp_path):
     model = _model(cls, make_env(), **kwargs).learn(1600)
     path = tmp_path / "model.zip"
     model.save(path)
-    obs = np.random.default_rng(0).standard_normal((8, 3)).astype(np.float32)
 
-    loaded = cls.load(path, env=make_env())
-    for name, tensor in model.get_parameters()["policy"].items():
-        assert torch.equal(tensor, loaded.get_parameters()["policy"][name]), name
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    loaded = cls.load(path, env=make_env())  # (parameters and predictions: test_sb3_contract.py)
     _assert_states_equal(_search_state(model), _search_state(loaded))
     assert loaded.searcher.obs_norm.stats.count > 0 and loaded.num_timesteps == model.num_timesteps
     if cls is CEM:
@@ -344,10 +233,6 @@ def test_save_load_round_trip_and_continued_training(cls, evaluation, tmp_path):
     _assert_states_equal(_search_state(model), _search_state(loaded))
     assert loaded.num_timesteps == model.num_timesteps
 
-    # no env: predictions only
-    bare = cls.load(path)
-    assert bare.get_env() is None and bare.predict(obs[0], deterministic=True)[0].shape == (1,)
-
 
 def test_set_parameters_moves_the_search_and_get_parameters_round_trips():
     trained = _model(LSRS, make_vec_env("classic/Pendulum-v1", n_envs=2, seed=0), normalize_observations=False)
@@ -355,8 +240,6 @@ def test_set_parameters_moves_the_search_and_get_parameters_round_trips():
     fresh = _model(LSRS, make_vec_env("classic/Pendulum-v1", n_envs=2, seed=1), normalize_observations=False)
     fresh.set_parameters(trained.get_parameters())
     np.testing.assert_array_equal(fresh.searcher.theta, trained.searcher.theta.astype(np.float32))
-    obs = np.random.default_rng(0).standard_normal((4, 3)).astype(np.float32)
-    np.testing.assert_array_equal(fresh.predict(obs)[0], trained.predict(obs)[0])
     fresh.learn(800)  # continues from there
     assert not np.array_equal(fresh.searcher.theta, trained.searcher.theta.astype(np.float32))
 
@@ -390,20 +273,10 @@ def test_same_seed_same_learning_curve_bit_for_bit(cls, evaluation):
 # ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("cls", [LSRS, CEM])
-@pytest.mark.parametrize("space", [
-    spaces.Dict({"a": spaces.Box(-1, 1, (1,))}), spaces.MultiBinary(3), spaces.MultiDiscrete([2, 3]),
-])
-def test_unsupported_action_space_raises_naming_space_and_algorithm(cls, space):
-    with pytest.raises(ValueError, match=cls.__name__) as err:
-        cls("LinearPolicy", ActionSpaceEnv(space))
-    assert type(space).__name__ in str(err.value)
-
-
-@pytest.mark.parametrize("evaluation", ["envs", "vec_env"])
-def test_nan_reward_from_a_wrapped_env_names_task_seed_and_step(evaluation):
+def test_nan_reward_names_task_seed_and_step_on_the_vec_env_path_too():
+    """(The fast path, for both searches: test_sb3_contract.py.)"""
     env = make_vec_env("classic/Pendulum-v1", n_envs=2, seed=0, wrapper_class=NanRewardAt)
-    model = _model(LSRS, env, evaluation=evaluation)
+    model = _model(LSRS, env, evaluation="vec_env")
     with pytest.raises(EvaluationError, match=r"Pendulum-v1.*non-finite reward nan at step 6") as err:
         model.learn(1000)
     assert "seed" in str(err.value)
@@ -434,8 +307,7 @@ def test_n_workers_two_gives_the_same_search_as_one():
 def test_lsrs_linear_policy_reaches_ten_percent_of_the_optimal_lqr_cost():
     """lqr/dean, 8 envs, ARS step: 16 directions, top 8, sigma 0.01, alpha 0.005, CRN, no obs norm.
 
-    Budget 96k steps (30 populations of 32 x 100 steps). Measured: cost 1.013 x optimal in 5-7 s
-    (seeds 1, 2: 0.992, 1.014).
+    Budget 96k steps (30 populations of 32 x 100 steps); the bar is 1.1 x the Riccati optimum's cost.
     """
     model = LSRS("LinearPolicy", make_vec_env("lqr/dean", n_envs=8, seed=0), n_directions=16, n_top=8,
                  noise_std=0.01, step_size=0.005, normalize_observations=False, common_random_numbers=True, seed=0)
@@ -447,10 +319,9 @@ def test_lsrs_linear_policy_reaches_ten_percent_of_the_optimal_lqr_cost():
 def test_cem_linear_policy_reaches_ten_percent_of_the_optimal_lqr_cost():
     """lqr/dean, 8 envs, elite rule: 16 samples, elite 0.25, init std 0.03, Z_0 1e-5, CRN, no obs norm.
 
-    Budget 96k steps (60 populations of 16 x 100 steps). Measured: cost 1.004 x optimal in 5-7 s
-    (seeds 1, 2: 1.034, 1.025).
-    Without common random numbers the mean wanders between 1.03 and 1.25 x optimal (seeds 0-2,
-    32 samples, 60-120 populations): one-episode returns rank noise draws more than policies.
+    Budget 96k steps (60 populations of 16 x 100 steps); the bar is 1.1 x the Riccati optimum's cost.
+    Common random numbers are needed: without them one-episode returns rank noise draws more
+    than policies, and the mean wanders above the bar.
     """
     model = CEM("LinearPolicy", make_vec_env("lqr/dean", n_envs=8, seed=0), population_size=16, elite=0.25,
                 init_std=0.03, extra_noise=1e-5, extra_noise_decay=1e-7, common_random_numbers=True,
@@ -463,11 +334,11 @@ def test_cem_linear_policy_reaches_ten_percent_of_the_optimal_lqr_cost():
 def test_lsrs_linear_policy_on_swimmer():
     """mujoco/Swimmer-v5, 2 envs, ARS's rl-zoo setting: n_delta 1, n_top 1, step 0.02, noise 0.01, no obs norm.
 
-    Budget 100k steps (50 populations of 2 x 1000 steps), seed 0. Measured here: deterministic
-    return 333 (3 episodes) in about 30 s; the bar is 300 (ARS's published level is ~350).
-    The run is deterministic for a seed, but the number depends on the seed: seeds 1 and 2
-    were at 31 and 45 after 120k steps, the plateau before the swimming gait is found
-    (rl-zoo trains ARS 2M steps; the full benchmark suite runs 3 seeds for 2M).
+    Budget 100k steps (50 populations of 2 x 1000 steps), seed 0; the bar is a deterministic
+    return of 300 over 3 episodes (ARS's published level is ~350). The run is deterministic for
+    a seed, but the outcome depends on the seed: other seeds can still be on the plateau before
+    the swimming gait is found (rl-zoo trains ARS 2M steps; the full benchmark suite runs 3
+    seeds for 2M: README, benchmarks/results/full).
     """
     model = LSRS("LinearPolicy", make_vec_env("mujoco/Swimmer-v5", n_envs=2, seed=0), n_directions=1, n_top=1,
                  step_size=0.02, noise_std=0.01, normalize_observations=False, seed=0)
