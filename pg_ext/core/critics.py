@@ -16,7 +16,11 @@
   "can you think of a way?" for E_{u ~ pi}[a(x, u)] = 0, via (8.15).
 - the actor's losses: :func:`advantage_actor_loss` (8.17) and
   :func:`clipped_surrogate_loss`, its clipped importance-weighted form for several steps
-  on one batch (PPO, the chapter's 8.6 discussion).
+  on one batch (PPO, the chapter's 8.6 discussion); :func:`uses_clipped_surrogate` says
+  which of the two an actor update takes, :func:`normalize_advantages` the optional
+  rescaling of a.
+- QVAC's critic step: :func:`qvac_critic_losses`, (8.14) + (8.16) (or their TD(lambda)
+  relatives) and the consistency penalty, weighted, for the SB3 and the TorchRL QVAC.
 
 Shapes: any leading batch shape; observations ``(..., obs_dim)``, actions
 ``(..., act_dim)``, rewards and flags ``(...)``. Critics return ``(...)``.
@@ -24,7 +28,7 @@ Shapes: any leading batch shape; observations ``(..., obs_dim)``, actions
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -43,6 +47,10 @@ __all__ = [
     "make_q_critic",
     "make_v_critic",
     "advantage_actor_loss",
+    "normalize_advantages",
+    "uses_clipped_surrogate",
+    "CriticLosses",
+    "qvac_critic_losses",
     "segment_ends",
     "clipped_surrogate_loss",
     "importance_ratio",
@@ -514,9 +522,72 @@ def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask
     count = (valid if ends is None else ends.to(torch.bool) & valid).to(advantages.dtype).sum().clamp(min=1)
     mean, std = advantage_moments(advantages, valid)
     if normalize:
-        advantages = advantages / std.clamp(min=1e-8)
+        advantages = normalize_advantages(advantages, valid)
     loss = -torch.where(valid, log_probs * advantages, torch.zeros_like(log_probs)).sum() / count
     return loss, mean, std
+
+
+def normalize_advantages(advantages: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The advantages divided by their std over the valid steps of ``mask`` (:func:`advantage_moments`,
+    clamped at 1e-8), not centred: a step-size choice, not part of (8.17) (QVAC's ``normalize_advantage``)."""
+    return advantages / advantage_moments(advantages, mask)[1].clamp(min=1e-8)
+
+
+def uses_clipped_surrogate(actor_epochs: int, clip_range: float | None, minibatched: bool = False) -> bool:
+    """Whether an actor update steps on :func:`clipped_surrogate_loss` rather than taking (8.17)'s plain step.
+
+    One whole-batch step with no clip range is (8.17)'s estimate itself
+    (:func:`advantage_actor_loss`). Several passes (``actor_epochs > 1``), minibatches or a
+    ``clip_range`` take the importance-weighted surrogate of the advantages fixed before the
+    first step: its first gradient is (8.17)'s, and the ratio keeps the later steps, on samples
+    of the earlier policy, estimates of the same gradient (repeating the plain estimate would
+    not be), with PPO's trust region when ``clip_range`` is set (the chapter's 8.6 items 4-5).
+    """
+    return minibatched or actor_epochs > 1 or clip_range is not None
+
+
+class CriticLosses(NamedTuple):
+    """The terms of one QVAC critic step (:func:`qvac_critic_losses`), each already weighted."""
+
+    total: torch.Tensor  # what the step descends: q + v (+ consistency)
+    q: torch.Tensor  # qvalue_coeff x (8.14), or the regression on given targets
+    v: torch.Tensor  # value_coeff x (8.16), or the regression on given targets
+    consistency: torch.Tensor | None = None  # consistency_coeff x the penalty (None when the coefficient is 0)
+    penalty: torch.Tensor | None = None  # the penalty itself, unweighted
+
+
+def qvac_critic_losses(q_critic: QCritic, v_critic: VCritic, obs, actions, rewards=None, next_obs=None,
+                       next_actions=None, terminated=None, gamma: float = 0.99, *, targets=None,
+                       target: str = "semi_gradient", mask=None, qvalue_coeff: float = 1.0, value_coeff: float = 1.0,
+                       consistency_coeff: float = 0.0, sample_actions: Callable[[], torch.Tensor] | None = None,
+                       consistency_obs: torch.Tensor | None = None,
+                       consistency_detach: str | None = None) -> CriticLosses:
+    """The loss of one QVAC critic step (8.5): qvalue_coeff x (8.14) + value_coeff x (8.16)
+    (+ consistency_coeff x the (8.15) penalty).
+
+    (8.14) is :func:`q_td_loss` with the batch's next actions and (8.16) :func:`v_td_loss`
+    (``target``, ``mask``, ``terminated`` as there); with ``targets`` (e.g. TD(lambda) returns)
+    they are :func:`q_target_loss` and :func:`v_target_loss` on those instead. With
+    ``consistency_coeff > 0``, :func:`consistency_penalty` at ``consistency_obs`` (default
+    ``obs``) with the actions ``sample_actions()`` draws (M, ..., m) -- called after the TD
+    losses, so the draws come in the same order for every caller.
+    """
+    if targets is None:
+        q_loss = q_td_loss(q_critic, obs, actions, rewards, next_obs, next_actions, terminated, gamma,
+                           target=target, mask=mask)
+        v_loss = v_td_loss(v_critic, obs, rewards, next_obs, terminated, gamma, target=target, mask=mask)
+    else:
+        q_loss = q_target_loss(q_critic, obs, actions, targets, mask)
+        v_loss = v_target_loss(v_critic, obs, targets, mask)
+    q, v = qvalue_coeff * q_loss, value_coeff * v_loss
+    if not consistency_coeff > 0:
+        return CriticLosses(q + v, q, v)
+    if sample_actions is None:
+        raise ValueError("qvac_critic_losses: consistency_coeff > 0 needs sample_actions")
+    penalty = consistency_penalty(q_critic, v_critic, obs if consistency_obs is None else consistency_obs,
+                                  sample_actions(), detach=consistency_detach)
+    consistency = consistency_coeff * penalty
+    return CriticLosses(q + v + consistency, q, v, consistency, penalty)
 
 
 MAX_LOG_RATIO = 20.0

@@ -41,11 +41,10 @@ from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
 from pg_ext.core.critics import (
     advantage,
     advantage_actor_loss,
-    advantage_moments,
     batch_next_actions,
     clipped_surrogate_loss,
-    consistency_penalty,
-    q_td_loss,
+    normalize_advantages,
+    qvac_critic_losses,
     segment_ends,
     v_td_loss,
 )
@@ -1023,19 +1022,16 @@ class QVACLoss(LossModule):
         term = p["terminated"] & p["mask"]
         if next_actions is None:
             next_actions = self._next_actions(p)
-        out = {
-            "loss_qvalue": self.qvalue_coeff * q_td_loss(p["q"], p["obs"], p["actions"], p["rewards"], p["next_obs"],
-                                                         next_actions, term, self.gamma,
-                                                         target=self.td_target, mask=m),
-            "loss_value": self.value_coeff * v_td_loss(p["v"], p["obs"], p["rewards"], p["next_obs"], term,
-                                                       self.gamma, target=self.td_target, mask=m),
-        }
-        if self.consistency_coeff > 0:
-            valid = p["mask"]
-            obs = p["obs"][valid]
-            sampled = self._sample_actions(p["td"][valid], (self.consistency_samples,)).to(obs.dtype)
-            out["loss_consistency"] = self.consistency_coeff * consistency_penalty(
-                p["q"], p["v"], obs, sampled, detach=self.consistency_detach)
+        valid = p["mask"]
+        losses = qvac_critic_losses(
+            p["q"], p["v"], p["obs"], p["actions"], p["rewards"], p["next_obs"], next_actions, term, self.gamma,
+            target=self.td_target, mask=m, qvalue_coeff=self.qvalue_coeff, value_coeff=self.value_coeff,
+            consistency_coeff=self.consistency_coeff, consistency_obs=p["obs"][valid],
+            consistency_detach=self.consistency_detach,
+            sample_actions=lambda: self._sample_actions(p["td"][valid], (self.consistency_samples,)).to(m.dtype))
+        out = {"loss_qvalue": losses.q, "loss_value": losses.v}
+        if losses.consistency is not None:
+            out["loss_consistency"] = losses.consistency
         return out
 
     def _actor_losses(self, p: dict) -> dict:
@@ -1106,7 +1102,7 @@ class QVACLoss(LossModule):
         p = self._flat_parts(flat)
         adv = advantage(p["q"], p["v"], p["obs"], p["actions"])
         if self.normalize_advantage:
-            adv = adv / advantage_moments(adv, p["mask"])[1].clamp(min=1e-8)
+            adv = normalize_advantages(adv, p["mask"])
         flat.set(("qvac", "advantage"), adv)
         flat.set(("qvac", "log_prob"), self._log_prob(flat))
         return flat

@@ -24,6 +24,7 @@ from torchrl.trainers.trainers import DefaultOptimizationStepper, OptimizationSt
 
 from pg_ext.core.configs import PG_DEFAULTS as _PG
 from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
+from pg_ext.core.critics import uses_clipped_surrogate
 from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
 from .objectives import PGLoss, QVACLoss
@@ -230,8 +231,8 @@ class QVACOptimizationStepper(OptimizationStepper):
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         out = TensorDict({}, batch_size=[])
         minibatched = self.minibatch_size is not None
-        surrogate = (minibatched or self.actor_steps > 1
-                     or getattr(trainer.loss_module, "clip_epsilon", None) is not None)
+        surrogate = uses_clipped_surrogate(self.actor_steps, getattr(trainer.loss_module, "clip_epsilon", None),
+                                           minibatched)
         flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
         critic_data, critic_method = (flat, "minibatch_critic_loss") if minibatched else (sub_batch, "critic_loss")
         for _ in range(self.critic_steps):
