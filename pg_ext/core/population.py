@@ -15,6 +15,15 @@ parameter vectors theta^i at once. This module runs those rollouts:
 - :class:`ProcessPoolEvaluator` splits jobs over worker processes that build their own
   envs; ``pg_ext.core.ray_backend`` does the same over Ray actors.
 
+One evaluation contract. Every evaluator -- :class:`InProcessEvaluator`,
+:class:`ProcessPoolEvaluator`, ``ray_backend.RayEvaluator``, the SB3 ``VecEnvEvaluator``
+-- is a :class:`PopulationEvaluator` (``evaluate(population, episodes, seeds, normalizer,
+reward_offset, ...) -> PopulationResult`` and ``close()``), and every rollout loop keeps
+its per-episode books (returns, lengths, state moments, finite checks, divergence
+messages, :class:`JobResult` s) with one :class:`EpisodeAccumulator`. One iteration of a
+search -- ask, evaluate, tell -- is :func:`run_iteration`, with :func:`solution_of`
+naming the searcher's current solution (LSRS's theta, CEM's mean).
+
 Observation statistics (for ARS V2's state normalisation) are gathered per job as sums
 and merged in job order, so they too do not depend on how the jobs were spread.
 """
@@ -31,7 +40,7 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -477,6 +486,127 @@ class StateMoments:
         return self.shift[i] + m, np.maximum(self.sumsq[i] / count - m * m, 0.0)
 
 
+class EpisodeAccumulator:
+    """The per-episode bookkeeping of a pool of ``n`` slots, each running one job at a time.
+
+    Every rollout loop over populations (:func:`evaluate_jobs`, the SB3 ``VecEnvEvaluator``,
+    the TorchRL generic rollout) keeps the same books with it: a slot *starts* a job at its
+    first observation (a non-finite one is the env's own fault -- no policy acted yet -- and
+    raises :class:`EvaluationError` naming the task, candidate and seed), *adds* each
+    step's reward and states, is marked *diverged* with the message saying where a
+    non-finite value stopped it, and *finishes* into a :class:`JobResult` (a non-finite sum
+    of finite rewards diverges there).
+
+    Per-slot scalars are Python lists -- ``jobs``, ``returns``, ``lengths`` -- since numpy
+    scalar arithmetic costs more than the bookkeeping; a hot loop may update ``returns``
+    and ``lengths`` in place (``evaluate_jobs`` does). States go to :class:`StateMoments`.
+    The ``*_rows`` methods do the same for a whole batch under an alive mask (numpy
+    arrays; numpy views of CPU torch tensors are free).
+
+    Messages read ``f"{task}: {what} {where(i)}"``; ``where(i)`` defaults to ``"at step
+    <length> of candidate <c> (seed <s>)"``, and the reset error's to ``"at reset " +
+    where(i)``.
+
+    :param n: slots
+    :param obs_dim: flat observation size
+    :param task: the task's name, for messages
+    :param reward_offset: added to every reward for the shaped return
+    :param where: slot -> where it is, for divergence messages
+    :param where_reset: slot -> where it is, for the non-finite first observation error
+    """
+
+    def __init__(self, n: int, obs_dim: int, task: str = "env", reward_offset: float = 0.0,
+                 where: Callable[[int], str] | None = None, where_reset: Callable[[int], str] | None = None):
+        self.task = task
+        self.reward_offset = reward_offset
+        self.jobs: list[Job | None] = [None] * n
+        self.returns = [0.0] * n
+        self.lengths = [0] * n
+        self.diverged: list[str | None] = [None] * n
+        self.moments = StateMoments(n, obs_dim)
+        self.finished: list[JobResult] = []
+        self.where = where if where is not None else self._at_step
+        self.where_reset = where_reset if where_reset is not None else (lambda i: "at reset " + self.where(i))
+
+    def _at_step(self, i: int) -> str:
+        job = self.jobs[i]
+        return f"at step {self.lengths[i]} of candidate {job.candidate} (seed {job.seed})"
+
+    def message(self, i: int, what: str) -> str:
+        """``what`` happened to slot i, said with the task and where."""
+        return f"{self.task}: {what} {self.where(i)}"
+
+    # -- one slot
+
+    def start(self, i: int, job: Job, first_obs: np.ndarray) -> None:
+        """Slot i begins ``job`` at ``first_obs`` (flat float64); raises when it is not finite."""
+        self.jobs[i] = job
+        self.returns[i], self.lengths[i], self.diverged[i] = 0.0, 0, None
+        if not np.isfinite(first_obs).all():  # no policy acted yet: the env's own fault
+            raise EvaluationError(f"{self.task}: non-finite observation {self.where_reset(i)}")
+        self.moments.restart(i, first_obs)
+
+    def step(self, i: int, reward) -> bool:
+        """Slot i took a step with ``reward``; False (and diverged, the step counted) when it is not finite."""
+        if math.isfinite(reward):
+            self.returns[i] += float(reward)
+            self.lengths[i] += 1
+            return True
+        self.diverge(i, f"non-finite reward {reward}", took_step=True)
+        return False
+
+    def diverge(self, i: int, what: str, took_step: bool = False) -> None:
+        """Mark slot i's episode diverged (``what``, said where it is now); ``took_step``: count the step after."""
+        self.diverged[i] = self.message(i, what)
+        if took_step:
+            self.lengths[i] += 1
+
+    def finish(self, i: int, what: str | None = None) -> JobResult:
+        """Slot i's episode as a :class:`JobResult` (``what``: it diverged so, now); the slot is then free."""
+        ret, length = self.returns[i], self.lengths[i]
+        diverged = self.message(i, what) if what is not None else self.diverged[i]
+        if diverged is None and not math.isfinite(ret):
+            diverged = self.message(i, f"non-finite return {ret}")
+        mean, var = self.moments.moments(i, length)
+        result = JobResult(self.jobs[i], ret, ret + self.reward_offset * length, length, mean, var, diverged)
+        self.finished.append(result)
+        self.jobs[i], self.diverged[i] = None, None
+        return result
+
+    # -- a batch of slots under an alive mask
+
+    def start_rows(self, jobs: Sequence[Job], first_obs: np.ndarray) -> None:
+        """Slots 0..len(jobs)-1 begin ``jobs`` at ``first_obs`` (n, obs_dim); the first non-finite row raises."""
+        k = len(jobs)
+        for i, job in enumerate(jobs):
+            self.jobs[i] = job
+            self.returns[i], self.lengths[i], self.diverged[i] = 0.0, 0, None
+        finite = np.isfinite(first_obs[:k]).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise EvaluationError(f"{self.task}: non-finite observation {self.where_reset(i)}")
+        self.moments.restart(slice(None), first_obs)
+
+    def add_states(self, rows, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """The states ``obs`` of slots ``rows`` (where ``mask``; a masked-out row adds nothing, even inf)."""
+        self.moments.add(rows, obs, mask)
+
+    def add_rewards(self, rewards: np.ndarray, alive: np.ndarray) -> None:
+        """Every alive slot i took a step with ``rewards[i]`` (checked finite by the caller: see :meth:`diverge_rows`)."""
+        for i in np.flatnonzero(alive).tolist():
+            self.returns[i] += float(rewards[i])
+            self.lengths[i] += 1
+
+    def diverge_rows(self, bad: np.ndarray, what: Callable[[int], str], took_step: bool = False) -> None:
+        """:meth:`diverge` every slot i where ``bad``, with ``what(i)``."""
+        for i in np.flatnonzero(bad).tolist():
+            self.diverge(i, what(i), took_step)
+
+    def finish_rows(self, k: int) -> list[JobResult]:
+        """:meth:`finish` slots 0..k-1, in order."""
+        return [self.finish(i) for i in range(k)]
+
+
 # ------------------------------------------------------------------------------------
 # The in-process pool: the hot loop
 # ------------------------------------------------------------------------------------
@@ -530,47 +660,32 @@ def evaluate_jobs(
     pool = list(envs[: len(jobs)])
     n = len(pool)
     pending = list(reversed(jobs))  # pop() takes jobs in order
-    # Per-env scalars live in Python lists: numpy scalar arithmetic would cost more than
-    # the bookkeeping it does. Per-pool arrays are touched once per step for all envs.
-    job_of: list[Job | None] = [None] * n
-    ret_raw = [0.0] * n
-    steps = [0] * n
+    acc = EpisodeAccumulator(n, obs_dim, task, reward_offset)
+    # The accumulator's per-env lists, updated in place per step: a method call per env
+    # step would cost more than the bookkeeping it does.
+    ret_raw, steps = acc.returns, acc.lengths
     obs_buf = np.zeros((n, obs_dim))
-    moments = StateMoments(n, obs_dim)
     policies = head.pool(n)
-    finished: list[JobResult] = []
     horizon = max_episode_steps if max_episode_steps is not None else math.inf
-
-    def where(i: int) -> str:
-        job = job_of[i]
-        return f"at step {steps[i]} of candidate {job.candidate} (seed {job.seed})"
 
     def start(i: int) -> bool:
         """Give env i the next job; False when none is left."""
         if not pending:
-            job_of[i] = None
+            acc.jobs[i] = None
             return False
         job = pending.pop()
         try:
             obs, _ = pool[i].reset(seed=job.seed)
         except Exception as err:  # noqa: BLE001 - re-raised with the job named
             raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
-        job_of[i] = job
-        ret_raw[i], steps[i] = 0.0, 0
         obs_buf[i] = obs
-        if not np.isfinite(obs_buf[i]).all():  # no policy acted yet: the env's own fault
-            raise EvaluationError(f"{task}: non-finite observation at reset {where(i)}")
+        acc.start(i, job, obs_buf[i])
         policies.load(i, parameters[job.candidate])
-        moments.restart(i, obs_buf[i])
         return True
 
     def finish(i: int, diverged: str | None = None) -> bool:
-        """Record env i's episode (diverged: the message saying where), then start its next job."""
-        if diverged is None and not math.isfinite(ret_raw[i]):
-            diverged = f"{task}: non-finite return {ret_raw[i]} {where(i)}"
-        mean, var = moments.moments(i, steps[i])
-        finished.append(JobResult(job_of[i], ret_raw[i], ret_raw[i] + reward_offset * steps[i], steps[i], mean, var,
-                                  diverged))
+        """Record env i's episode (diverged: what stopped it), then start its next job."""
+        acc.finish(i, diverged)
         return start(i)
 
     live = [i for i in range(n) if start(i)]
@@ -580,10 +695,9 @@ def evaluate_jobs(
         obs = obs_buf[rows]
         finite = np.isfinite(obs).all(axis=1)
         if not finite.all():  # the last step blew these candidates up: end their episodes
-            live = [i for k, i in enumerate(live)
-                    if finite[k] or finish(i, f"{task}: non-finite observation {where(i)}")]
+            live = [i for k, i in enumerate(live) if finite[k] or finish(i, "non-finite observation")]
             continue
-        moments.add(rows, obs)
+        acc.add_states(rows, obs)
         if normalizer is not None:
             obs = (obs - normalizer.mean) / normalizer.std
         actions = policies.actions(rows, obs)
@@ -592,14 +706,13 @@ def evaluate_jobs(
             try:
                 next_obs, reward, terminated, truncated, _ = pool[i].step(actions[k])
             except Exception as err:  # noqa: BLE001 - re-raised with the job named
-                job = job_of[i]
+                job = acc.jobs[i]
                 raise EvaluationError(
                     f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
                 ) from err
             if not math.isfinite(reward):
-                message = f"{task}: non-finite reward {reward} {where(i)}"
-                steps[i] += 1  # the step was taken: it counts
-                if finish(i, message):
+                acc.diverge(i, f"non-finite reward {reward}", took_step=True)  # the step was taken: it counts
+                if finish(i):
                     still_live.append(i)
                 continue
             ret_raw[i] += reward
@@ -611,9 +724,72 @@ def evaluate_jobs(
                 obs_buf[i] = next_obs
                 still_live.append(i)
         if on_step is not None and on_step(len(live)) is False:
-            raise EvaluationStopped(len(finished))
+            raise EvaluationStopped(len(acc.finished))
         live = still_live
-    return finished
+    return acc.finished
+
+
+@runtime_checkable
+class PopulationEvaluator(Protocol):
+    """What evaluates a population: the contract of every evaluator (and what the searchers' callers rely on).
+
+    ``evaluate`` runs every (candidate, episode) job of ``population`` -- ``seeds`` of shape
+    ``(n_candidates, episodes)`` -- with observations normalised by ``normalizer`` (fixed for
+    the population) and ``reward_offset`` added to every reward of the shaped return, and
+    returns the :class:`PopulationResult` assembled in job order (:func:`assemble`): a
+    missing job raises, a diverged episode marks its candidate, a fault (the unperturbed
+    policy or every candidate diverging) raises :class:`EvaluationError`. Evaluators may
+    take further keyword arguments after these (``max_episode_steps``, ``on_step``).
+    ``close`` releases what the evaluator owns (envs, workers, actors); an evaluator on
+    someone else's envs leaves them open.
+
+    Satisfied by :class:`InProcessEvaluator`, :class:`ProcessPoolEvaluator`,
+    ``pg_ext.core.ray_backend.RayEvaluator`` and ``pg_ext.sb3._population_glue.VecEnvEvaluator``.
+    """
+
+    def evaluate(self, population: Population, episodes: int, seeds: np.ndarray, normalizer: Normalizer | None = None,
+                 reward_offset: float = 0.0) -> PopulationResult: ...
+
+    def close(self) -> None: ...
+
+
+def solution_of(searcher) -> np.ndarray:
+    """The current solution of an ask/tell searcher: its ``solution`` where it names one, LSRS's ``theta``, CEM's ``mean``.
+
+    The one name for what the SB3 ``_solution`` and the TorchRL ``solution`` hooks return.
+    """
+    for name in ("solution", "theta", "mean"):
+        value = getattr(searcher, name, None)
+        if value is not None:
+            return value
+    raise TypeError(f"{type(searcher).__name__} names no solution (solution, theta or mean)")
+
+
+@dataclass
+class IterationOutcome:
+    """What one ask -> evaluate -> tell iteration gave: the population, its seeds, its result and the searcher's info."""
+
+    population: Population
+    seeds: np.ndarray
+    result: PopulationResult
+    info: dict[str, float]
+
+
+def run_iteration(searcher, evaluate: Callable[[Population, np.ndarray, Normalizer | None], PopulationResult],
+                  before_ask: Callable[[], None] | None = None) -> IterationOutcome:
+    """One iteration of a search: ``before_ask()`` (scheduled hyperparameters), ask, evaluate, tell.
+
+    ``evaluate(population, seeds, normalizer)`` runs the population (the caller binds its
+    evaluator, episodes, reward offset and callbacks); the normaliser is the searcher's
+    before ``tell``. An exception from ``evaluate`` (e.g. :class:`EvaluationStopped`)
+    propagates before ``tell``, so the searcher is left at the last complete iteration.
+    """
+    if before_ask is not None:
+        before_ask()
+    population, seeds = searcher.ask()
+    result = evaluate(population, seeds, searcher.normalizer())
+    info = searcher.tell(result)
+    return IterationOutcome(population, seeds, result, info)
 
 
 class EvaluationStopped(Exception):
