@@ -58,6 +58,23 @@ class _DieOnceEnv(CountdownEnv):
         return super().step(action)
 
 
+def check_a_dead_worker_is_named_and_a_retry_recovers(make_evaluator, n_candidates, marker, dead_message):
+    """The evaluator ``make_evaluator(factory, **kwargs)`` builds names a worker that always
+    dies (``dead_message``, a regex), and with ``retry=True`` recovers from one that dies once."""
+    import pytest
+
+    from pg_ext.core.population import Candidate, EvaluationError, Population
+
+    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * n_candidates)
+    seeds = np.arange(n_candidates).reshape(n_candidates, 1)
+    with make_evaluator(DieAlwaysFactory(), task="dying") as evaluator:
+        with pytest.raises(EvaluationError, match=dead_message):
+            evaluator.evaluate(pop, 1, seeds)
+    with make_evaluator(DieOnceFactory(str(marker)), task="flaky", retry=True) as evaluator:
+        result = evaluator.evaluate(pop, 1, seeds)
+    assert marker.exists() and (result.lengths == 5).all()
+
+
 class StuckFactory:
     """Builds CountdownEnvs whose ``step`` blocks (sleeps for an hour) at step ``stuck_at``."""
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from helpers_envs import CountdownEnv, DieAlwaysFactory, DieOnceFactory
+from helpers_envs import CountdownEnv, check_a_dead_worker_is_named_and_a_retry_recovers
 
 from pg_ext.core.population import (
     Candidate,
@@ -180,17 +180,14 @@ def test_a_partial_population_never_counts_as_full():
 
 
 def test_a_dead_worker_is_named_and_a_retry_recovers(tmp_path):
-    head = LinearPolicyHead(2, 1)
-    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * 4)
-    seeds = np.arange(4).reshape(4, 1)
-    with ProcessPoolEvaluator(DieAlwaysFactory(), head, n_workers=2, envs_per_worker=1, task="dying") as pool:
-        with pytest.raises(EvaluationError, match=r"dying: worker process \d \(pid \d+\) died.*incomplete"):
-            pool.evaluate(pop, 1, seeds)
-    marker = tmp_path / "died-once"
-    with ProcessPoolEvaluator(DieOnceFactory(str(marker)), head, n_workers=1, envs_per_worker=1, task="flaky",
-                              retry=True) as pool:
-        result = pool.evaluate(pop, 1, seeds)
-    assert marker.exists() and (result.lengths == 5).all()
+    n_workers = iter([2, 1])  # the always-dying pool with two workers, the retrying one with one
+
+    def pool(factory, **kwargs):
+        return ProcessPoolEvaluator(factory, LinearPolicyHead(2, 1), n_workers=next(n_workers), envs_per_worker=1,
+                                    **kwargs)
+
+    check_a_dead_worker_is_named_and_a_retry_recovers(pool, 4, tmp_path / "died-once",
+                                                      r"dying: worker process \d \(pid \d+\) died.*incomplete")
 
 
 def test_worker_pool_needs_a_buildable_env():

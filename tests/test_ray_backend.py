@@ -7,7 +7,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from helpers_envs import DieAlwaysFactory, DieOnceFactory  # noqa: E402
+from helpers_envs import check_a_dead_worker_is_named_and_a_retry_recovers  # noqa: E402
 
 from pg_ext.core.population import (  # noqa: E402
     Candidate,
@@ -47,16 +47,11 @@ def test_ray_results_equal_one_process(local_ray):
 
 
 def test_dead_actor_is_named_and_retry_recovers(local_ray, tmp_path):
-    head = LinearPolicyHead(2, 1)
-    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * 2)
-    seeds = np.arange(2).reshape(2, 1)
-    with RayEvaluator(DieAlwaysFactory(), head, n_workers=1, envs_per_worker=1, task="dying") as evaluator:
-        with pytest.raises(EvaluationError, match=r"dying: Ray actor 0 died.*incomplete"):
-            evaluator.evaluate(pop, 1, seeds)
-    marker = tmp_path / "died-once"
-    with RayEvaluator(DieOnceFactory(str(marker)), head, n_workers=1, envs_per_worker=1, retry=True) as evaluator:
-        result = evaluator.evaluate(pop, 1, seeds)
-    assert (result.lengths == 5).all()
+    def actors(factory, **kwargs):
+        return RayEvaluator(factory, LinearPolicyHead(2, 1), n_workers=1, envs_per_worker=1, **kwargs)
+
+    check_a_dead_worker_is_named_and_a_retry_recovers(actors, 2, tmp_path / "died-once",
+                                                      r"dying: Ray actor 0 died.*incomplete")
 
 
 def test_a_stuck_actor_times_out_naming_it_its_candidates_and_seeds(local_ray):

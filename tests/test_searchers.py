@@ -1,5 +1,7 @@
 """Ask/tell searchers on lqr/dean, where the exact return of any gain is known."""
 
+import operator
+
 import numpy as np
 import pytest
 
@@ -80,24 +82,23 @@ def test_coordinate_differences_with_crn_point_along_the_exact_gradient(lqr_eval
     assert cosine > 0.9
 
 
-def test_state_dict_resumes_the_same_run(lqr_evaluator):
-    cfg = LSRSConfig(n_directions=4, noise_std=0.01, step_size=0.005, normalize_observations=True)
-    straight = _train(LSRSSearcher(np.zeros(9), 3, cfg, seed=3), lqr_evaluator, 4)
-    first = _train(LSRSSearcher(np.zeros(9), 3, cfg, seed=3), lqr_evaluator, 2)
-    resumed = LSRSSearcher(np.ones(9), 3, LSRSConfig(), seed=99)
+@pytest.mark.parametrize("make, fresh, fields", [
+    (lambda seed: LSRSSearcher(np.zeros(9), 3, LSRSConfig(n_directions=4, noise_std=0.01, step_size=0.005,
+                                                          normalize_observations=True), seed=seed),
+     lambda: LSRSSearcher(np.ones(9), 3, LSRSConfig(), seed=99), ["theta", "obs_norm.stats.mean"]),
+    (lambda seed: CEMSearcher(np.zeros(9), 3, CEMConfig(population_size=6, init_std=0.02, elite="improvement",
+                                                        normalize_observations=False), seed=seed),
+     lambda: CEMSearcher(np.zeros(9), 3, CEMConfig(), seed=0), ["mean", "std"]),
+], ids=["LSRS", "CEM"])
+def test_state_dict_resumes_the_same_run(lqr_evaluator, make, fresh, fields):
+    """A searcher of other settings, loaded from a state after k iterations, goes on as the straight run."""
+    straight = _train(make(3), lqr_evaluator, 3)
+    first = _train(make(3), lqr_evaluator, 1)
+    resumed = fresh()
     resumed.load_state_dict(first.state_dict())
     _train(resumed, lqr_evaluator, 2)
-    np.testing.assert_array_equal(resumed.theta, straight.theta)
-    np.testing.assert_array_equal(resumed.obs_norm.stats.mean, straight.obs_norm.stats.mean)
-
-    cem_cfg = CEMConfig(population_size=6, init_std=0.02, elite="improvement", normalize_observations=False)
-    cem_straight = _train(CEMSearcher(np.zeros(9), 3, cem_cfg, seed=2), lqr_evaluator, 3)
-    cem_first = _train(CEMSearcher(np.zeros(9), 3, cem_cfg, seed=2), lqr_evaluator, 1)
-    cem_resumed = CEMSearcher(np.zeros(9), 3, CEMConfig(), seed=0)
-    cem_resumed.load_state_dict(cem_first.state_dict())
-    _train(cem_resumed, lqr_evaluator, 2)
-    np.testing.assert_array_equal(cem_resumed.mean, cem_straight.mean)
-    np.testing.assert_array_equal(cem_resumed.std, cem_straight.std)
+    for field in fields:
+        np.testing.assert_array_equal(operator.attrgetter(field)(resumed), operator.attrgetter(field)(straight))
 
 
 def test_observation_normalisation_absorbs_the_visited_states(lqr_evaluator):

@@ -150,16 +150,6 @@ def test_configs_accept_numpy_scalars_and_store_plain_values():
     assert (cem.population_size, cem.elite) == (8, 1.0)
 
 
-@pytest.mark.parametrize("name, value", BAD_LSRS)
-def test_sb3_lsrs_refuses_bad_hyperparameters(name, value):
-    _raises_naming(name, value, lambda: LSRS("LinearPolicy", LQR, **{name: value}))
-
-
-@pytest.mark.parametrize("name, value", BAD_CEM)
-def test_sb3_cem_refuses_bad_hyperparameters(name, value):
-    _raises_naming(name, value, lambda: CEM("LinearPolicy", LQR, **{name: value}))
-
-
 @pytest.mark.parametrize("name", ["step_size", "noise_std"])
 def test_sb3_lsrs_checks_a_schedule_at_its_start(name):
     _raises_naming(name, -0.02, lambda: LSRS("LinearPolicy", LQR, **{name: lambda progress: -0.02}))
@@ -210,14 +200,17 @@ BAD_QVAC = BAD_SHARED + [
 ]
 
 
-@pytest.mark.parametrize("name, value", BAD_PG)
-def test_sb3_pg_refuses_bad_hyperparameters(name, value):
-    _raises_naming(name, value, lambda: PG("MlpPolicy", PENDULUM, **{name: value}))
+# each SB3 algorithm with its policy and task, and the hyperparameters it must refuse
+SB3_BAD = {(LSRS, "LinearPolicy", LQR): BAD_LSRS, (CEM, "LinearPolicy", LQR): BAD_CEM,
+           (PG, "MlpPolicy", PENDULUM): BAD_PG, (QVAC, "MlpPolicy", PENDULUM): BAD_QVAC}
 
 
-@pytest.mark.parametrize("name, value", BAD_QVAC)
-def test_sb3_qvac_refuses_bad_hyperparameters(name, value):
-    _raises_naming(name, value, lambda: QVAC("MlpPolicy", PENDULUM, **{name: value}))
+@pytest.mark.parametrize("cls, policy, env, name, value", [
+    pytest.param(cls, policy, env, name, value, id=f"{cls.__name__}-{name}-{value!r}")
+    for (cls, policy, env), bad in SB3_BAD.items() for name, value in bad
+])
+def test_sb3_refuses_bad_hyperparameters(cls, policy, env, name, value):
+    _raises_naming(name, value, lambda: cls(policy, env, **{name: value}))
 
 
 @pytest.mark.parametrize("cls", [PG, QVAC])
