@@ -53,7 +53,6 @@ chunk for a batched one (common random numbers are then not imposed, and a warni
 from __future__ import annotations
 
 import functools
-import math
 import time
 import warnings
 from abc import ABC, abstractmethod
@@ -71,15 +70,15 @@ from torchrl.envs.libs.gym import GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from pg_ext.core.population import (
-    EvaluationError,
+    EpisodeAccumulator,
     JobResult,
     Normalizer,
     Population,
     PopulationResult,
-    StateMoments,
     assemble,
     evaluate_jobs,
     make_jobs,
+    run_iteration,
 )
 from pg_ext.core.score import ParamLayout, policy_parameters
 from pg_ext.core.searchers import CEMConfig, CEMSearcher, LSRSConfig, LSRSSearcher
@@ -606,22 +605,21 @@ class _PopulationSearch(ABC):
 
     # -- rollouts
 
-    def _rollout(self, rows: np.ndarray, seeds: list[int], normalizer: Normalizer | None, jobs) -> list[tuple]:
-        """One chunk: sub-env i runs one episode with parameters ``rows[i]``; returns per-job results.
+    def _rollout(self, rows: np.ndarray, seeds: list[int], normalizer: Normalizer | None, jobs,
+                 reward_offset: float = 0.0) -> list[JobResult]:
+        """One chunk: sub-env i runs one episode (job ``jobs[i]``) with parameters ``rows[i]``; its job results.
 
         A row whose observation or reward turns non-finite ends its episode there as diverged
         (its states stay out of the statistics); a non-finite first observation is the env's
-        own fault and raises.
+        own fault and raises. The books are core's :class:`~pg_ext.core.population.EpisodeAccumulator`,
+        fed whole batches under the alive mask (numpy views of the CPU tensors).
         """
         env, B, key = self.env, self.n_envs, self.observation_key
         params = self._policy.stacked(rows)
         td = self._reset(seeds)
         alive = torch.zeros(B, dtype=torch.bool)
         alive[: len(jobs)] = True
-        ret = torch.zeros(B, dtype=torch.float64)
-        length = torch.zeros(B, dtype=torch.int64)
-        diverged: list[str | None] = [None] * B
-        moments = StateMoments(B, self.obs_dim)
+        acc = EpisodeAccumulator(B, self.obs_dim, self.task, reward_offset)
         mean = std = None
         if normalizer is not None:
             mean = torch.as_tensor(normalizer.mean)
@@ -629,28 +627,19 @@ class _PopulationSearch(ABC):
         step = 0
         in_keys = list(self.policy.in_keys)
 
-        def where(i: int) -> str:
-            return f"at step {step} of candidate {jobs[i].candidate} (seed {jobs[i].seed})"
-
-        def diverge(bad: torch.Tensor, what: str) -> None:
-            for i in torch.nonzero(bad).flatten().tolist():
-                diverged[i] = f"{self.task}: {what(i)} {where(i)}"
-            alive.masked_fill_(bad, False)
-
         while True:
             obs = td.get(key)
             x = obs.reshape(B, -1).double()
             finite = torch.isfinite(x).all(-1)
             if step == 0:
-                if not bool(finite[alive].all()):
-                    i = int(torch.nonzero(alive & ~finite)[0])
-                    raise EvaluationError(f"{self.task}: non-finite observation at reset {where(i)}")
-                moments.restart(slice(None), x.numpy())
+                acc.start_rows(jobs, x.numpy())
             elif bool((alive & ~finite).any()):  # the last step blew these candidates up
-                diverge(alive & ~finite, lambda i: "non-finite observation")
+                bad = alive & ~finite
+                acc.diverge_rows(bad.numpy(), lambda i: "non-finite observation")
+                alive.masked_fill_(bad, False)
                 if not bool(alive.any()):
                     break
-            moments.add(slice(None), x.numpy(), alive.numpy())
+            acc.add_states(slice(None), x.numpy(), alive.numpy())
             policy_td = td.select(*in_keys, strict=False)
             if not bool(finite.all()):  # finished rows: any finite input will do, their steps are not used
                 x = torch.where(finite[:, None], x, torch.zeros_like(x))
@@ -665,11 +654,11 @@ class _PopulationSearch(ABC):
             nxt = td.get("next")
             r = nxt.get(self.env.reward_key).reshape(B, -1).sum(-1).double()
             bad = alive & ~torch.isfinite(r)
-            if bool(bad.any()):
-                length += bad.long()  # the step was taken: it counts
-                diverge(bad, lambda i: f"non-finite reward {float(r[i])}")
-            ret += torch.where(alive, r, torch.zeros_like(r))
-            length += alive.long()
+            r_np = r.numpy()
+            if bool(bad.any()):  # the step was taken: it counts
+                acc.diverge_rows(bad.numpy(), lambda i: f"non-finite reward {float(r_np[i])}", took_step=True)
+                alive.masked_fill_(bad, False)
+            acc.add_rewards(r_np, alive.numpy())
             done = nxt.get(self._done_key).reshape(B, -1).any(-1)
             alive &= ~done
             step += 1
@@ -678,13 +667,7 @@ class _PopulationSearch(ABC):
             if not bool(alive.any()):
                 break
             td = td_next
-        results = []
-        for i in range(len(jobs)):
-            raw, n = float(ret[i]), int(length[i])
-            if diverged[i] is None and not math.isfinite(raw):
-                diverged[i] = f"{self.task}: non-finite return {raw} of candidate {jobs[i].candidate} (seed {jobs[i].seed})"
-            results.append((raw, n, *moments.moments(i, n), diverged[i]))
-        return results
+        return acc.finish_rows(len(jobs))
 
     def evaluate(self, population: Population, seeds: np.ndarray, normalizer: Normalizer | None = None,
                  reward_offset: float = 0.0) -> PopulationResult:
@@ -713,17 +696,17 @@ class _PopulationSearch(ABC):
                 pad = self.n_envs - len(chunk)
                 rows = np.concatenate([rows, np.repeat(rows[:1], pad, axis=0)])
                 chunk_seeds += [chunk_seeds[0]] * pad
-            for job, (raw, n, mean, var, diverged) in zip(chunk, self._rollout(rows, chunk_seeds, normalizer, chunk)):
-                results.append(JobResult(job, raw, raw + reward_offset * n, n, mean, var, diverged))
+            results.extend(self._rollout(rows, chunk_seeds, normalizer, chunk, reward_offset))
         return assemble(results, n_cand, episodes, self.obs_dim, population)
 
     # -- training
 
     def iteration(self) -> dict[str, float]:
         """One population: ask, roll out, tell; the policy module then holds the new solution."""
-        population, seeds = self.searcher.ask()
-        result = self.evaluate(population, seeds, self.searcher.normalizer(), self.searcher.config.reward_offset)
-        info = self.searcher.tell(result)
+        offset = self.searcher.config.reward_offset
+        outcome = run_iteration(self.searcher, lambda population, seeds, normalizer: self.evaluate(
+            population, seeds, normalizer, offset))
+        result, info = outcome.result, outcome.info
         self.collected_frames += result.timesteps
         self._policy.write(self.solution)
         info = {**info, "return_std": float(result.finite_returns.std()),
