@@ -260,9 +260,9 @@ def _run_torchrl_trainer(trainer, actor, seed: int, task_id: str, schedule: Eval
                       {**config, "evaluation": BatchedEvaluation.NAME})
 
 
-def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+def _torchrl_setup(algorithm: str, task_id: str, seed: int):
+    """One thread, the seed, the tuned hyperparameters, the task's env and an actor and critic of their size."""
     import torch
-    from torchrl.trainers.algorithms import PPOTrainer
 
     from pg_ext.envs import make_torchrl_env
 
@@ -271,6 +271,13 @@ def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedu
     hp = hyperparameters(algorithm, task_id)
     env = make_torchrl_env(task_id, seed=seed)
     actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
+    return hp, env, actor, critic
+
+
+def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    from torchrl.trainers.algorithms import PPOTrainer
+
+    hp, env, actor, critic = _torchrl_setup(algorithm, task_id, seed)
     trainer = PPOTrainer.from_env(
         env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=int(hp["frames_per_batch"]),
         minibatch_size=int(hp["minibatch_size"]), learning_rate=float(hp["learning_rate"]),
@@ -285,13 +292,7 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     from torchrl.objectives import A2CLoss
     from torchrl.trainers.algorithms import A2CTrainer
 
-    from pg_ext.envs import make_torchrl_env
-
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
-    hp = hyperparameters(algorithm, task_id)
-    env = make_torchrl_env(task_id, seed=seed)
-    actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
+    hp, env, actor, critic = _torchrl_setup(algorithm, task_id, seed)
     frames_per_batch = int(hp["frames_per_batch"])
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=budget)
     loss = A2CLoss(actor_network=actor, critic_network=critic)
