@@ -184,7 +184,7 @@ class BatchedEvaluation:
     :func:`pg_ext.torchrl.make_batched_env`, sub-env i reset with ``seed + i``, each one's first
     episode counted. The same returns as ``episodes`` rollouts one after the other, in one
     TorchRL step per time step instead of one per episode step: TorchRL's per-step overhead
-    (a few ms here) dominated the TorchRL runs' evaluations (110-430 s of a 200k-step run)."""
+    dominated the TorchRL runs' evaluations (see the records' eval times in benchmarks/results)."""
 
     NAME = "batched"  # written into the run records' config (earlier TorchRL records: sequential rollouts)
 

@@ -592,8 +592,8 @@ def lqr32():
 
 def test_lsrs_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
     """lqr/dean, a batched env of 32 (the whole population at once), ARS step: 16 directions, top 8,
-    sigma 0.01, alpha 0.005, common random numbers. Budget 48k frames (15 populations); measured
-    1.069 x optimal in 4-7 s (seeds 1-3 reach 1.01-1.04 by 20 populations)."""
+    sigma 0.01, alpha 0.005, common random numbers. Budget 48k frames (15 populations);
+    the bar is 1.1 x the Riccati optimum's cost."""
     policy, lin = _linear_policy()
     lsrs = LSRS(policy, lqr32, n_directions=16, n_top=8, noise_std=0.01, step_size=0.005, common_random_numbers=True,
                 normalize_observations=False, seed=0, progress_bar=False)
@@ -607,9 +607,8 @@ def test_lsrs_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
 def test_cem_reaches_ten_percent_of_the_optimal_lqr_cost(lqr32):
     """lqr/dean, batched env of 32, elite rule: 16 samples, elite 0.25, init std 0.03, Z_0 1e-5, one
     episode per sample, common random numbers (every sample of a population under the same env
-    seeds: without them one noisy episode per sample ranks noise draws, and the cost wanders
-    1.03-1.3 x optimal). Budget 96k frames (60 populations); measured 1.004 x optimal (seed 0;
-    seeds 1-3: 1.034, 1.025, 1.014), 15 s on a loaded 2-core machine."""
+    seeds: without them one noisy episode per sample ranks noise draws, and the cost wanders above
+    the bar). Budget 96k frames (60 populations); the bar is 1.1 x the Riccati optimum's cost."""
     policy, lin = _linear_policy()
     cem = CEM(policy, lqr32, population_size=16, init_std=0.03, elite=0.25, extra_noise=1e-5,
               extra_noise_decay=1e-7, common_random_numbers=True, normalize_observations=False, seed=0,
@@ -724,7 +723,7 @@ def _cartpole_scores_policy():
 def test_search_on_cartpole_acts_with_the_argmax_written_one_hot(cls, kw):
     """CartPole's OneHot action spec: the policy's 2 outputs are scores, the action their argmax as a
     one-hot vector (OneHot.project would read them as probabilities and sample). 5 populations of
-    8 on a batched env of 8, about 2 s; the returns rise (LSRS 33 -> 241, CEM 17 -> 126 measured)."""
+    8 on a batched env of 8; the returns rise."""
     record = _RecordActions()
     env = make_batched_env("classic/CartPole-v1", 8).append_transform(record)
     search = cls(_cartpole_scores_policy(), env, seed=0, progress_bar=False, **kw)
@@ -820,9 +819,9 @@ def test_pg_trainer_improves_a_linear_policy_on_pendulum():
     """classic/Pendulum-v1, PGTrainer.from_env: optimal baseline, whole-trajectory returns (8.8),
     gamma 1, a linear-Gaussian policy (random init, torch seed 0), 8 envs, one update per 1600
     frames (8 whole episodes), Adam 1e-2. Budget 128k frames.
-    Measured: deterministic return -1776 -> -1336 (16 seeded episodes), ~25 s of training.
-    Caveat (measured): PG on Pendulum is slow; from other inits the same budget gives
-    -1838 -> -1758 / -1802, and from the zero policy (-1251) no improvement."""
+    The bar: the deterministic return (16 seeded episodes) rises by more than 200.
+    Caveat: PG on Pendulum is slow; from other inits the same budget gives far less, and from
+    the zero policy no improvement."""
     actor = _pendulum_actor()
     before = _deterministic_return(actor)
     env = make_batched_env("classic/Pendulum-v1", 8, seed=0)
@@ -841,9 +840,9 @@ def test_qvac_trainer_improves_on_cartpole_swingup():
     """dmc/cartpole-swingup, QVACTrainer.from_env: MLP(32) Gaussian actor, ReLU 64x64 q and v,
     gamma 0.99, normalised advantage, consistency penalty 0.1 (2 samples), 10 critic steps
     (Adam 3e-3) then 1 actor step (Adam 1e-3) per 1024-frame batch, 8 envs. Budget 48k frames.
-    Measured (seed 0): deterministic return 63 -> 155 (8 seeded episodes), training return per
-    episode 141 -> 160 (first vs last 8 batches), ~36 s of training. Other seeds (evaluated on
-    other episodes): 7 -> 149, 208 -> 180 (training 145 -> 172), 56 -> 105."""
+    The bar: the deterministic return (8 seeded episodes) rises by 40 and to at least 120, and the
+    training return per episode of the last 8 batches beats the first 8's (seed 0; other seeds
+    can start higher and end lower)."""
     torch.manual_seed(0)
     env = make_batched_env("dmc/cartpole-swingup", 8, seed=0)
     body = MLP(in_features=5, out_features=1, num_cells=[32], activation_class=nn.Tanh)
@@ -880,8 +879,8 @@ def test_qvac_trainer_with_clipped_minibatch_passes_learns_pendulum():
     64-transition steps on the clipped surrogate of (8.17) (clip 0.2) for both the critics and
     the actor per 4096-frame batch (4 envs), Adam 1e-3, gamma 0.9, normalised advantage,
     gradient norm clipped at 0.5; the benchmarks' TanhNormal actor and 64x64 tanh critics.
-    Budget 32,768 frames. Measured (deterministic, 10 episodes, eval seed 1000): seed 0
-    -1212 -> -186, seed 1 -1351 -> -170, ~130 s on a loaded 2-core machine."""
+    Budget 32,768 frames; the bar is a deterministic mean return >= -400 (10 episodes, eval seed
+    1000)."""
     from benchmarks.algorithms import _torchrl_actor_critic, torchrl_evaluate
 
     torch.manual_seed(0)
