@@ -279,6 +279,26 @@ def return_std(returns_plus, returns_minus) -> float:
     return float(np.std(np.concatenate([returns_plus, returns_minus])))
 
 
+def _top_pairs(rows, name: str, returns_plus, returns_minus, n_top: int | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The antithetic pairs' directions ``rows`` (m, p) and returns, checked, and with ``n_top``
+    only those of :func:`select_top_directions` (ARS's b best)."""
+    rows = _as_matrix(rows, name)
+    returns_plus = _as_vector(returns_plus, "returns_plus", rows.shape[0])
+    returns_minus = _as_vector(returns_minus, "returns_minus", rows.shape[0])
+    if n_top is None:
+        return rows, returns_plus, returns_minus
+    keep = select_top_directions(returns_plus, returns_minus, n_top)
+    return rows[keep], returns_plus[keep], returns_minus[keep]
+
+
+def _by_return_std(step: np.ndarray, returns_plus: np.ndarray, returns_minus: np.ndarray) -> np.ndarray:
+    """``step`` divided by :func:`return_std` of the returns used (ARS's sigma_R). sigma_R = 0 means
+    all those returns are equal, so every difference, and the step, is zero."""
+    sigma_r = return_std(returns_plus, returns_minus)
+    return step / sigma_r if sigma_r > 0 else np.zeros_like(step)
+
+
 def antithetic_least_squares_gradient(
     perturbations,
     returns_plus,
@@ -303,18 +323,9 @@ def antithetic_least_squares_gradient(
     :param returns_minus: J(theta - xi^i), shape ``(m,)``.
     :return: shape ``(p,)``.
     """
-    xi = _as_matrix(perturbations, "perturbations")
-    returns_plus = _as_vector(returns_plus, "returns_plus", xi.shape[0])
-    returns_minus = _as_vector(returns_minus, "returns_minus", xi.shape[0])
-    if n_top is not None:
-        keep = select_top_directions(returns_plus, returns_minus, n_top)
-        xi, returns_plus, returns_minus = xi[keep], returns_plus[keep], returns_minus[keep]
+    xi, returns_plus, returns_minus = _top_pairs(perturbations, "perturbations", returns_plus, returns_minus, n_top)
     g, *_ = np.linalg.lstsq(xi, 0.5 * (returns_plus - returns_minus), rcond=None)
-    if scale_by_return_std:
-        sigma_r = return_std(returns_plus, returns_minus)
-        # sigma_R = 0 means all returns are equal, so every difference (and g) is zero.
-        g = g / sigma_r if sigma_r > 0 else np.zeros_like(g)
-    return g
+    return _by_return_std(g, returns_plus, returns_minus) if scale_by_return_std else g
 
 
 def ars_update_direction(
@@ -350,19 +361,10 @@ def ars_update_direction(
     :param returns_minus: J(theta - nu delta_k), shape ``(N,)``.
     :return: shape ``(p,)``.
     """
-    deltas = _as_matrix(unit_directions, "unit_directions")
-    returns_plus = _as_vector(returns_plus, "returns_plus", deltas.shape[0])
-    returns_minus = _as_vector(returns_minus, "returns_minus", deltas.shape[0])
-    if n_top is not None:
-        keep = select_top_directions(returns_plus, returns_minus, n_top)
-        deltas, returns_plus, returns_minus = deltas[keep], returns_plus[keep], returns_minus[keep]
-    b = deltas.shape[0]
-    direction = (returns_plus - returns_minus) @ deltas / b
-    if scale_by_return_std:
-        sigma_r = return_std(returns_plus, returns_minus)
-        # sigma_R = 0 means all 2b returns are equal, so the numerator is zero too.
-        direction = direction / sigma_r if sigma_r > 0 else np.zeros_like(direction)
-    return direction
+    deltas, returns_plus, returns_minus = _top_pairs(unit_directions, "unit_directions", returns_plus, returns_minus,
+                                                     n_top)
+    direction = (returns_plus - returns_minus) @ deltas / deltas.shape[0]
+    return _by_return_std(direction, returns_plus, returns_minus) if scale_by_return_std else direction
 
 
 # --------------------------------------------------------------------------------------

@@ -65,6 +65,15 @@ class _ObservationNormalization:
             self.stats = self.stats.merge(result.obs_stats)
 
 
+def _check_rollout_fields(config: "LSRSConfig | CEMConfig", owner: str) -> None:
+    """Check the fields both configs share: how candidates are rolled out and where the search starts."""
+    config.normalize_observations = check_bool("normalize_observations", config.normalize_observations, owner=owner)
+    config.common_random_numbers = check_bool("common_random_numbers", config.common_random_numbers, owner=owner)
+    config.episodes_per_candidate = check_int("episodes_per_candidate", config.episodes_per_candidate, 1, owner=owner)
+    config.reward_offset = check_float("reward_offset", config.reward_offset, owner=owner)
+    config.zero_policy = check_bool("zero_policy", config.zero_policy, owner=owner)
+
+
 @dataclass
 class LSRSConfig:
     """Hyperparameters of least-squares random search; see :class:`LSRSSearcher`.
@@ -104,11 +113,7 @@ class LSRSConfig:
         check_choice("directions", self.directions, ("gaussian", "coordinate"), owner=owner)
         check_choice("update", self.update, ("ars", "least_squares"), owner=owner)
         self.scale_by_return_std = check_bool("scale_by_return_std", self.scale_by_return_std, owner=owner)
-        self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
-        self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
-        self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
-        self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
-        self.zero_policy = check_bool("zero_policy", self.zero_policy, owner=owner)
+        _check_rollout_fields(self, owner)
         if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
             raise ValueError(f"{owner}: the ARS update needs antithetic pairs; use update='least_squares' for one-sided "
                              "(8.6)")
@@ -324,11 +329,7 @@ class CEMConfig:
                                                  owner=f"{owner} (extra_noise_schedule='geometric')")
         else:
             self.extra_noise_decay = check_float("extra_noise_decay", self.extra_noise_decay, 0, owner=owner)
-        self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
-        self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
-        self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
-        self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
-        self.zero_policy = check_bool("zero_policy", self.zero_policy, owner=owner)
+        _check_rollout_fields(self, owner)
 
 
 class CEMSearcher:

@@ -499,7 +499,54 @@ def _gamma_hyperparameter(loss: LossModule, value_type, hyperparams: dict) -> Lo
 # --------------------------------------------------------------------------------- PGLoss
 
 
-class PGLoss(LossModule):
+class _ChapterLoss(LossModule):
+    """What :class:`PGLoss` and :class:`QVACLoss` share as TorchRL losses: the keys, no TorchRL
+    value estimator (their advantages are the chapter's, computed in :mod:`pg_ext.core`), and
+    the actor's sample key adopted as the action key."""
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys shared by :class:`PGLoss` and :class:`QVACLoss` (``set_keys(name=key)``).
+
+        Attributes:
+            action (NestedKey): the action taken. Defaults to the actor's sample key (``"action"``).
+            reward (NestedKey): the reward, read under ``"next"``. Defaults to ``"reward"``.
+            done (NestedKey): end of an episode, under ``"next"``. Defaults to ``"done"``.
+            terminated (NestedKey): termination, under ``"next"``. Defaults to ``"terminated"``.
+            value (NestedKey): the critic's output v(x) (QVACLoss: v's). Defaults to ``"state_value"``.
+            mask (NestedKey): valid (non-padding) steps. Defaults to ``("collector", "mask")``.
+            step_count (NestedKey): the step counter checked for time order. Defaults to ``"step_count"``.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        value: NestedKey = "state_value"
+        mask: NestedKey = ("collector", "mask")
+        step_count: NestedKey = "step_count"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = None
+
+    def _adopt_sample_key(self, actor_network: nn.Module) -> None:
+        keys = getattr(actor_network, "dist_sample_keys", None)
+        if keys:
+            self.set_keys(action=keys[0])
+
+    @property
+    def functional(self) -> bool:
+        return False
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """No TorchRL value estimator to forward keys to."""
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        return _gamma_hyperparameter(self, value_type, hyperparams)
+
+
+class PGLoss(_ChapterLoss):
     """REINFORCE with a baseline: the likelihood-ratio policy gradient (8.8)-(8.12) with the baselines of 8.3.1.
 
     ``loss_objective`` is a surrogate whose gradient with respect to the actor's
@@ -576,32 +623,6 @@ class PGLoss(LossModule):
         >>> out["loss_objective"].backward()
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Configurable tensordict keys of :class:`PGLoss` (``set_keys(name=key)``).
-
-        Attributes:
-            action (NestedKey): the action taken. Defaults to the actor's sample key (``"action"``).
-            reward (NestedKey): the reward, read under ``"next"``. Defaults to ``"reward"``.
-            done (NestedKey): end of an episode, under ``"next"``. Defaults to ``"done"``.
-            terminated (NestedKey): termination, under ``"next"``. Defaults to ``"terminated"``.
-            value (NestedKey): the critic's output v(x). Defaults to ``"state_value"``.
-            mask (NestedKey): valid (non-padding) steps. Defaults to ``("collector", "mask")``.
-            step_count (NestedKey): the step counter checked for time order. Defaults to ``"step_count"``.
-        """
-
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
-        value: NestedKey = "state_value"
-        mask: NestedKey = ("collector", "mask")
-        step_count: NestedKey = "step_count"
-
-    default_keys = _AcceptedKeys
-    tensor_keys: _AcceptedKeys
-    default_value_estimator = None
-
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModuleBase | None = None,
                  *, baseline: str = _PG.baseline, form: str = _PG.form, gamma: float = _PG.gamma,
                  optimal_estimate: str = _PG.baseline_estimate, mean_estimate: str = _PG.baseline_estimate,
@@ -638,22 +659,10 @@ class PGLoss(LossModule):
         self.allow_partial_trajectories = hp["allow_partial_trajectories"]
         self.entropy_coeff = hp["entropy_coeff"]
         self.samples_mc_entropy = hp["samples_mc_entropy"]
-        keys = getattr(actor_network, "dist_sample_keys", None)
-        if keys:
-            self.set_keys(action=keys[0])
+        self._adopt_sample_key(actor_network)
         if critic_network is not None and self.tensor_keys.action in critic_network.in_keys:
             raise ValueError("PGLoss's critic is a state value v(x); its in_keys must not include the action key "
                              f"{_key_str(self.tensor_keys.action)!r}")
-
-    @property
-    def functional(self) -> bool:
-        return False
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        """No TorchRL value estimator to forward keys to."""
-
-    def make_value_estimator(self, value_type=None, **hyperparams):
-        return _gamma_hyperparameter(self, value_type, hyperparams)
 
     @property
     def in_keys(self):
@@ -771,7 +780,7 @@ def _float_dtype(module: nn.Module) -> torch.dtype:
 # --------------------------------------------------------------------------------- QVACLoss
 
 
-class QVACLoss(LossModule):
+class QVACLoss(_ChapterLoss):
     """Q-plus-V advantage actor-critic, 8.5: q fitted by (8.14), v by (8.16), advantage a = q - v (8.17, 8.18).
 
     Outputs:
@@ -846,32 +855,18 @@ class QVACLoss(LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Configurable tensordict keys of :class:`QVACLoss` (``set_keys(name=key)``).
+    class _AcceptedKeys(_ChapterLoss._AcceptedKeys):
+        """Configurable tensordict keys of :class:`QVACLoss` (``set_keys(name=key)``): those of
+        :class:`PGLoss` (``value`` is v's output) and
 
         Attributes:
-            action (NestedKey): the action. Defaults to the actor's sample key (``"action"``).
-            reward (NestedKey): the reward, under ``"next"``. Defaults to ``"reward"``.
-            done (NestedKey): end of an episode, under ``"next"``. Defaults to ``"done"``.
-            terminated (NestedKey): termination, under ``"next"``. Defaults to ``"terminated"``.
-            value (NestedKey): v's output. Defaults to ``"state_value"``.
             state_action_value (NestedKey): q's output. Defaults to ``"state_action_value"``.
-            mask (NestedKey): valid (non-padding) steps. Defaults to ``("collector", "mask")``.
-            step_count (NestedKey): the step counter checked for time order. Defaults to ``"step_count"``.
         """
 
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
-        value: NestedKey = "state_value"
         state_action_value: NestedKey = "state_action_value"
-        mask: NestedKey = ("collector", "mask")
-        step_count: NestedKey = "step_count"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = None
 
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, qvalue_network: TensorDictModuleBase,
                  value_network: TensorDictModuleBase, *, consistency_coeff: float = _QVAC.consistency_coef,
@@ -903,9 +898,7 @@ class QVACLoss(LossModule):
         self.clip_epsilon = hp["clip_epsilon"]
         self.entropy_coeff = hp["entropy_coeff"]
         self.samples_mc_entropy = hp["samples_mc_entropy"]
-        keys = getattr(actor_network, "dist_sample_keys", None)
-        if keys:
-            self.set_keys(action=keys[0])
+        self._adopt_sample_key(actor_network)
         discrete, why = _is_discrete_actor(actor_network, self.tensor_keys.action)
         if discrete:
             raise ValueError(f"QVACLoss needs a continuous action space (q is a function of [x; u], 8.5); the actor "
@@ -925,16 +918,6 @@ class QVACLoss(LossModule):
         super().set_keys(**kwargs)
         if "action" in kwargs and hasattr(self, "qvalue_network"):
             self._check_critics()
-
-    @property
-    def functional(self) -> bool:
-        return False
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        """No TorchRL value estimator to forward keys to."""
-
-    def make_value_estimator(self, value_type=None, **hyperparams):
-        return _gamma_hyperparameter(self, value_type, hyperparams)
 
     @property
     def in_keys(self):
