@@ -65,17 +65,28 @@ class _ObservationNormalization:
             self.stats = self.stats.merge(result.obs_stats)
 
 
-def _check_rollout_fields(config: "LSRSConfig | CEMConfig", owner: str) -> None:
-    """Check the fields both configs share: how candidates are rolled out and where the search starts."""
-    config.normalize_observations = check_bool("normalize_observations", config.normalize_observations, owner=owner)
-    config.common_random_numbers = check_bool("common_random_numbers", config.common_random_numbers, owner=owner)
-    config.episodes_per_candidate = check_int("episodes_per_candidate", config.episodes_per_candidate, 1, owner=owner)
-    config.reward_offset = check_float("reward_offset", config.reward_offset, owner=owner)
-    config.zero_policy = check_bool("zero_policy", config.zero_policy, owner=owner)
+@dataclass
+class _RolloutConfig:
+    """The fields LSRSConfig and CEMConfig share: how candidates are rolled out and where the
+    search starts. Every field of a config is checked in its ``__post_init__``, once for the
+    SB3 and TorchRL faces (:mod:`pg_ext.core.validation`)."""
+
+    normalize_observations: bool = True
+    common_random_numbers: bool = False
+    episodes_per_candidate: int = 1
+    reward_offset: float = 0.0
+    zero_policy: bool = True
+
+    def __post_init__(self, owner: str = "search") -> None:
+        self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
+        self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
+        self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
+        self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
+        self.zero_policy = check_bool("zero_policy", self.zero_policy, owner=owner)
 
 
 @dataclass
-class LSRSConfig:
+class LSRSConfig(_RolloutConfig):
     """Hyperparameters of least-squares random search; see :class:`LSRSSearcher`.
 
     The defaults are defined here once: the SB3 class (:class:`pg_ext.sb3.LSRS`) and the
@@ -83,7 +94,9 @@ class LSRSConfig:
     (``n_directions: int = LSRSConfig.n_directions``), so with the same seed both run the
     same search. ``zero_policy`` is read by the faces when they build the searcher: the
     search starts at theta = 0 (as ARS does) rather than at the policy's initial
-    parameters.
+    parameters. ``normalize_observations``, ``common_random_numbers``,
+    ``episodes_per_candidate``, ``reward_offset`` and ``zero_policy`` are the fields both
+    configs share (``_RolloutConfig``), before the method's own.
     """
 
     n_directions: int = 8
@@ -94,14 +107,8 @@ class LSRSConfig:
     directions: str = "gaussian"
     update: str = "ars"
     scale_by_return_std: bool = True
-    normalize_observations: bool = True
-    common_random_numbers: bool = False
-    episodes_per_candidate: int = 1
-    reward_offset: float = 0.0
-    zero_policy: bool = True
 
     def __post_init__(self) -> None:
-        # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
         owner = "LSRS"
         self.n_directions = check_int("n_directions", self.n_directions, 1, owner=owner)
         self.noise_std = check_float("noise_std", self.noise_std, 0, low_open=True, owner=owner)
@@ -113,7 +120,7 @@ class LSRSConfig:
         check_choice("directions", self.directions, ("gaussian", "coordinate"), owner=owner)
         check_choice("update", self.update, ("ars", "least_squares"), owner=owner)
         self.scale_by_return_std = check_bool("scale_by_return_std", self.scale_by_return_std, owner=owner)
-        _check_rollout_fields(self, owner)
+        super().__post_init__(owner)
         if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
             raise ValueError(f"{owner}: the ARS update needs antithetic pairs; use update='least_squares' for one-sided "
                              "(8.6)")
@@ -287,7 +294,7 @@ class _CoordinatePopulation(Population):
 
 
 @dataclass
-class CEMConfig:
+class CEMConfig(_RolloutConfig):
     """Hyperparameters of the cross-entropy method; see :class:`CEMSearcher`.
 
     As for :class:`LSRSConfig`, the defaults live here once and the SB3 and TorchRL
@@ -300,14 +307,8 @@ class CEMConfig:
     extra_noise: float = 0.0
     extra_noise_decay: float = 0.0
     extra_noise_schedule: str = "linear"
-    normalize_observations: bool = True
-    common_random_numbers: bool = False
-    episodes_per_candidate: int = 1
-    reward_offset: float = 0.0
-    zero_policy: bool = True
 
     def __post_init__(self) -> None:
-        # every field is checked here, once for the SB3 and TorchRL faces (pg_ext.core.validation)
         owner = "CEM"
         self.population_size = check_int("population_size", self.population_size, 1, owner=owner)
         self.init_std = check_float("init_std", self.init_std, 0, low_open=True, owner=owner)
@@ -329,7 +330,7 @@ class CEMConfig:
                                                  owner=f"{owner} (extra_noise_schedule='geometric')")
         else:
             self.extra_noise_decay = check_float("extra_noise_decay", self.extra_noise_decay, 0, owner=owner)
-        _check_rollout_fields(self, owner)
+        super().__post_init__(owner)
 
 
 class CEMSearcher:
