@@ -65,6 +65,22 @@ class _ObservationNormalization:
             self.stats = self.stats.merge(result.obs_stats)
 
 
+class _Searcher:
+    """What both searchers hold besides their parameters: the config, the seed, the iteration
+    count, ARS V2's observation statistics and the population asked and not yet told."""
+
+    def __init__(self, obs_dim: int, config: "LSRSConfig | CEMConfig", seed: int):
+        self.config = config
+        self.seed = int(seed)
+        self.iteration = 0
+        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
+        self._asked: Population | None = None
+
+    def normalizer(self) -> Normalizer | None:
+        """The frozen observation statistics the policies of this iteration see."""
+        return self.obs_norm.normalizer()
+
+
 @dataclass
 class _RolloutConfig:
     """The fields LSRSConfig and CEMConfig share: how candidates are rolled out and where the
@@ -126,7 +142,7 @@ class LSRSConfig(_RolloutConfig):
                              "(8.6)")
 
 
-class LSRSSearcher:
+class LSRSSearcher(_Searcher):
     """Least-squares random search, (8.6), with the refinements of ARS and coordinate differences.
 
     Each iteration perturbs theta along directions named by the shared noise source and
@@ -156,11 +172,7 @@ class LSRSSearcher:
 
     def __init__(self, theta: np.ndarray, obs_dim: int, config: LSRSConfig, seed: int = 0):
         self.theta = np.asarray(theta, dtype=np.float64).copy()
-        self.config = config
-        self.seed = int(seed)
-        self.iteration = 0
-        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
-        self._asked: Population | None = None
+        super().__init__(obs_dim, config, seed)
 
     @property
     def n_params(self) -> int:
@@ -195,10 +207,6 @@ class LSRSSearcher:
                 seeds[:] = seeds[0]
         self._asked = population
         return population, seeds
-
-    def normalizer(self) -> Normalizer | None:
-        """The frozen observation statistics the policies of this iteration see."""
-        return self.obs_norm.normalizer()
 
     def gradient(self, returns: np.ndarray, diverged: np.ndarray | None = None) -> np.ndarray:
         """The search direction from the returns of the population last asked for.
@@ -333,7 +341,7 @@ class CEMConfig(_RolloutConfig):
         super().__post_init__(owner)
 
 
-class CEMSearcher:
+class CEMSearcher(_Searcher):
     """The cross-entropy method, (8.7), in its two forms.
 
     Samples theta^i = mean + std * delta_i (delta_i from the shared noise source). With
@@ -355,11 +363,7 @@ class CEMSearcher:
     def __init__(self, mean: np.ndarray, obs_dim: int, config: CEMConfig, seed: int = 0):
         self.mean = np.asarray(mean, dtype=np.float64).copy()
         self.std = np.full_like(self.mean, config.init_std)
-        self.config = config
-        self.seed = int(seed)
-        self.iteration = 0
-        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
-        self._asked: Population | None = None
+        super().__init__(obs_dim, config, seed)
 
     @property
     def uses_improvement_rule(self) -> bool:
@@ -376,9 +380,6 @@ class CEMSearcher:
         if self.config.common_random_numbers:
             seeds[:] = seeds[0]
         return population, seeds
-
-    def normalizer(self) -> Normalizer | None:
-        return self.obs_norm.normalizer()
 
     def tell(self, result: PopulationResult) -> dict[str, float]:
         if self._asked is None:
