@@ -62,8 +62,19 @@ def _finish_actions(out: np.ndarray, discrete: bool, low: np.ndarray | None, hig
     return out
 
 
+class _PoolHead:
+    """A batched policy head: ``pool(n)`` holds n slots' parameters; ``actions`` for one-off rows."""
+
+    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Actions of policies ``params[i]`` at observations ``obs[i]``."""
+        pool = self.pool(params.shape[0])
+        for i, row in enumerate(params):
+            pool.load(i, row)
+        return pool.actions(slice(None), obs)
+
+
 @dataclass(frozen=True)
-class LinearPolicyHead:
+class LinearPolicyHead(_PoolHead):
     """A batch of linear policies u = W x (+ b), W of shape (act_dim, obs_dim).
 
     The flat parameter vector is ``W.ravel()`` (row-major) followed by ``b`` when
@@ -86,12 +97,6 @@ class LinearPolicyHead:
         """Weights for a pool of n envs, loaded per env when it starts a job."""
         return _LinearPool(self, n)
 
-    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Actions of policies ``params[i]`` at observations ``obs[i]``."""
-        pool = self.pool(params.shape[0])
-        for i, row in enumerate(params):
-            pool.load(i, row)
-        return pool.actions(slice(None), obs)
 
 
 class _LinearPool:
@@ -138,7 +143,7 @@ def _numpy_activation(layer):
     return None
 
 
-class TorchPolicyHead:
+class TorchPolicyHead(_PoolHead):
     """A batch of copies of one torch module, each with its own flat parameter vector.
 
     ``module(obs) -> action`` must be deterministic (e.g. the mean of a Gaussian policy);
@@ -179,11 +184,6 @@ class TorchPolicyHead:
     def pool(self, n: int) -> "_TorchPool":
         return _TorchPool(self, n)
 
-    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        pool = self.pool(params.shape[0])
-        for i, row in enumerate(params):
-            pool.load(i, row)
-        return pool.actions(slice(None), obs)
 
 
 class _TorchPool:
@@ -1164,7 +1164,7 @@ def population_obs_dim(head, results: Sequence[JobResult]) -> int:
 
 
 class InProcessEvaluator:
-    """The same interface as :class:`ProcessPoolEvaluator`, on envs held in this process."""
+    """A :class:`PopulationEvaluator` on envs held in this process (:func:`evaluate_jobs`), as :class:`ProcessPoolEvaluator`."""
 
     def __init__(self, envs: Sequence[Any], head, task: str = "env"):
         self.envs, self.head, self.task = list(envs), head, task

@@ -55,7 +55,7 @@ class _EnvActor:
 
 
 class RayEvaluator:
-    """Evaluate populations over ``n_workers`` Ray actors; the interface of ``ProcessPoolEvaluator``.
+    """Evaluate populations over ``n_workers`` Ray actors: a :class:`~pg_ext.core.population.PopulationEvaluator`, as ``ProcessPoolEvaluator``.
 
     :param env_spec: a pg_ext task id, a gymnasium id, or a picklable env factory
     :param head: the batched policy
