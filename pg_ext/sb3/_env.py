@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import io
 import json
-import pathlib
 import zipfile
 from typing import Any
 
@@ -112,10 +111,7 @@ def _read_data(path) -> dict[str, Any] | None:
     if isinstance(path, io.IOBase) or hasattr(path, "read"):
         position = path.tell()
         try:
-            with zipfile.ZipFile(path) as archive:
-                return json.loads(archive.read("data").decode()) if "data" in archive.namelist() else None
-        except zipfile.BadZipFile:
-            return None
+            return _data_entry(path)
         finally:
             path.seek(position)
     try:
@@ -123,12 +119,18 @@ def _read_data(path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None  # SB3's load raises its own error
     try:
+        return _data_entry(file)
+    finally:
+        file.close()
+
+
+def _data_entry(file) -> dict[str, Any] | None:
+    """The JSON ``data`` entry of the zip archive ``file``; None if it has none or is no zip."""
+    try:
         with zipfile.ZipFile(file) as archive:
             return json.loads(archive.read("data").decode()) if "data" in archive.namelist() else None
     except zipfile.BadZipFile:
         return None
-    finally:
-        file.close()
 
 
 def _recognise(data: dict[str, Any], custom_objects: dict[str, Any] | None) -> str | None:

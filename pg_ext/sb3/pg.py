@@ -45,6 +45,7 @@ after ``load`` is not bit-identical to uninterrupted training.
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
@@ -71,7 +72,7 @@ from pg_ext.core.score import (
     policy_parameters,
     set_ascent_grad,
 )
-from pg_ext.core.validation import PG_RETURNS, validate_pg_hyperparameters
+from pg_ext.core.validation import validate_pg_hyperparameters
 
 from ._env import TaskIdsAndSavedBy, attach_env, check_options, check_spaces
 from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
@@ -79,8 +80,6 @@ from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 __all__ = ["PG", "EpisodicOnPolicyAlgorithm", "EpisodeBuffer", "Segment", "TorchRNG"]
 
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
-
-RETURNS = PG_RETURNS  # core's list (pg_ext.core.validation)
 
 # an episode in progress that has not ended this many VecEnv steps after the cut-off is
 # taken to have no time limit
@@ -154,17 +153,11 @@ class EpisodeBuffer:
     length, and builds the padded ``(n, T)`` batch of :class:`TrajectoryBatch` or the flat
     transitions of the TD losses from them.
 
-    :param observation_space: the env's observation space
-    :param action_space: the env's action space
     :param device: where batches are built
-    :param n_envs: number of envs of the VecEnv
     """
 
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space,
-                 device: th.device | str = "auto", n_envs: int = 1):
-        self.observation_space, self.action_space = observation_space, action_space
+    def __init__(self, device: th.device | str = "auto"):
         self.device = get_device(device)
-        self.n_envs = n_envs
         self.segments: list[Segment] = []
 
     def reset(self) -> None:
@@ -318,6 +311,27 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         # False: fixed n_steps rollouts that carry episodes over, for transition-based updates
         self.whole_episodes = True
 
+    def _init_method(self, arguments: dict[str, Any]) -> None:
+        """The constructor body PG and QVAC share, from the arguments of their ``__init__`` (its ``locals()``).
+
+        Invalid hyperparameters fail before any env is built: core checks the method's own
+        (those this class's ``__init__`` does not take; :attr:`_validate`, then
+        :meth:`_check_combinations`), then this class's ``__init__`` the shared ones. Each own
+        hyperparameter becomes an attribute, its value as core checked it; ``critic_kwargs`` a
+        copy. The caller builds the networks.
+        """
+        shared = [name for name in inspect.signature(EpisodicOnPolicyAlgorithm.__init__).parameters if name != "self"]
+        not_own = {*shared, "self", "__class__", "critic_kwargs", "_init_setup_model"}
+        own = self._validate(type(self).__name__, **{k: v for k, v in arguments.items() if k not in not_own})
+        self._check_combinations(own)
+        EpisodicOnPolicyAlgorithm.__init__(self, **{name: arguments[name] for name in shared})
+        for name, value in own.items():
+            setattr(self, name, value)
+        self.critic_kwargs = dict(arguments["critic_kwargs"] or {})
+
+    def _check_combinations(self, hyperparameters: dict[str, Any]) -> None:
+        """Raise ``ValueError`` for own hyperparameters (each valid) that do not go together (none here)."""
+
     # ---- set-up ------------------------------------------------------------------------
 
     def _attach_env(self, env: GymEnv | str) -> None:
@@ -329,8 +343,7 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.rng = TorchRNG(self.seed)
-        self.rollout_buffer = EpisodeBuffer(self.observation_space, self.action_space, device=self.device,
-                                            n_envs=self.n_envs)
+        self.rollout_buffer = EpisodeBuffer(device=self.device)
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, ActorPolicy)):
             raise ValueError(f"{type(self).__name__} needs an ActorPolicy (a stochastic actor whose forward returns "
                              f"a torch distribution); got {getattr(self.policy_class, '__name__', self.policy_class)}")
@@ -355,9 +368,14 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer", "rng"], []
 
-    def _critic_hidden_sizes(self, default: list[int]) -> list[int]:
+    def _make_critic(self, make, *dims: int) -> tuple[th.nn.Module, th.optim.Optimizer]:
+        """A critic of kind ``critic`` on ``dims`` from core's ``make`` (``make_v_critic``, ``make_q_critic``)
+        with its Adam optimizer (``critic_learning_rate``). Hidden sizes: ``critic_kwargs``'s, else the
+        policy's :attr:`~pg_ext.sb3.ac_policies.ActorPolicy.critic_arch`, else [64, 64]."""
         arch = getattr(self.policy, "critic_arch", None)
-        return list(default) if arch is None else list(arch)
+        kw = {"hidden_sizes": [64, 64] if arch is None else list(arch), **self.critic_kwargs}
+        critic = make(self.critic, *dims, **kw).to(self.device)
+        return critic, th.optim.Adam(critic.parameters(), lr=self.critic_learning_rate)
 
     # ---- rollouts ----------------------------------------------------------------------
 
@@ -663,26 +681,13 @@ class PG(EpisodicOnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        hp = self._validate(type(self).__name__, baseline=baseline, returns=returns,
-                            baseline_estimate=baseline_estimate, state_discount=state_discount, critic=critic,
-                            critic_learning_rate=critic_learning_rate)
-        if baseline == "value" and returns != "reward_to_go":
-            raise ValueError("PG: baseline='value' subtracts v(x_k) from the reward-to-go; use returns='reward_to_go'")
-        super().__init__(
-            policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
-            max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs, critic_batch_size=critic_batch_size,
-            stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs,
-            verbose=verbose, seed=seed, device=device,
-        )
-        self.baseline = baseline
-        self.returns = returns
-        self.baseline_estimate = baseline_estimate
-        self.state_discount = hp["state_discount"]
-        self.critic = critic
-        self.critic_learning_rate = hp["critic_learning_rate"]
-        self.critic_kwargs = dict(critic_kwargs or {})
+        self._init_method(locals())
         if _init_setup_model:
             self._setup_model()
+
+    def _check_combinations(self, hyperparameters: dict[str, Any]) -> None:
+        if hyperparameters["baseline"] == "value" and hyperparameters["returns"] != "reward_to_go":
+            raise ValueError("PG: baseline='value' subtracts v(x_k) from the reward-to-go; use returns='reward_to_go'")
 
     @property
     def form(self) -> str:
@@ -693,9 +698,7 @@ class PG(EpisodicOnPolicyAlgorithm):
         self.v_critic = None
         self.v_optimizer = None
         if self.baseline == "value":
-            kw = {"hidden_sizes": self._critic_hidden_sizes([64, 64]), **self.critic_kwargs}
-            self.v_critic = make_v_critic(self.critic, self.policy.obs_dim, **kw).to(self.device)
-            self.v_optimizer = th.optim.Adam(self.v_critic.parameters(), lr=self.critic_learning_rate)
+            self.v_critic, self.v_optimizer = self._make_critic(make_v_critic, self.policy.obs_dim)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

@@ -12,15 +12,12 @@ from pg_ext.core.critics import advantage, advantage_moments, clipped_surrogate_
     consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, v_target_loss, v_td_loss
 from pg_ext.core.returns import lambda_returns
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
-from pg_ext.core.validation import QVAC_CRITIC_TARGETS, QVAC_ROLLOUTS, validate_qvac_hyperparameters
+from pg_ext.core.validation import validate_qvac_hyperparameters
 
 from .ac_policies import ActorPolicy
 from .pg import EpisodicOnPolicyAlgorithm
 
 __all__ = ["QVAC"]
-
-ROLLOUTS = QVAC_ROLLOUTS  # core's lists (pg_ext.core.validation)
-CRITIC_TARGETS = QVAC_CRITIC_TARGETS
 
 
 class QVAC(EpisodicOnPolicyAlgorithm):
@@ -149,40 +146,15 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        hp = self._validate(type(self).__name__, rollout=rollout, critic=critic,
-                            critic_learning_rate=critic_learning_rate, normalize_advantage=normalize_advantage,
-                            critic_target=critic_target, gae_lambda=gae_lambda, n_actor_epochs=n_actor_epochs,
-                            actor_batch_size=actor_batch_size, clip_range=clip_range,
-                            consistency_coef=consistency_coef, n_consistency_samples=n_consistency_samples)
-        super().__init__(
-            policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
-            max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs, critic_batch_size=critic_batch_size,
-            stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs,
-            verbose=verbose, seed=seed, device=device,
-        )
-        self.rollout = rollout
+        self._init_method(locals())
         self.whole_episodes = rollout == "episodes"
-        self.critic = critic
-        self.critic_learning_rate = hp["critic_learning_rate"]
-        self.normalize_advantage = hp["normalize_advantage"]
-        self.critic_target = critic_target
-        self.gae_lambda = hp["gae_lambda"]
-        self.n_actor_epochs = hp["n_actor_epochs"]
-        self.actor_batch_size = hp["actor_batch_size"]
-        self.clip_range = hp["clip_range"]
-        self.consistency_coef = hp["consistency_coef"]
-        self.n_consistency_samples = hp["n_consistency_samples"]
-        self.critic_kwargs = dict(critic_kwargs or {})
         if _init_setup_model:
             self._setup_model()
 
     def _setup_critics(self) -> None:
-        kw = {"hidden_sizes": self._critic_hidden_sizes([64, 64]), **self.critic_kwargs}
         obs_dim, act_dim = self.policy.obs_dim, self.policy.critic_action_dim
-        self.q_critic = make_q_critic(self.critic, obs_dim, act_dim, **kw).to(self.device)
-        self.v_critic = make_v_critic(self.critic, obs_dim, **kw).to(self.device)
-        self.q_optimizer = th.optim.Adam(self.q_critic.parameters(), lr=self.critic_learning_rate)
-        self.v_optimizer = th.optim.Adam(self.v_critic.parameters(), lr=self.critic_learning_rate)
+        self.q_critic, self.q_optimizer = self._make_critic(make_q_critic, obs_dim, act_dim)
+        self.v_critic, self.v_optimizer = self._make_critic(make_v_critic, obs_dim)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
