@@ -35,11 +35,12 @@ A callback returning False stops training at once; the population in flight is d
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import warnings
 from abc import abstractmethod
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -57,23 +58,32 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
 from pg_ext.core.population import (
+    EpisodeAccumulator,
     EvaluationError,
     EvaluationStopped,
     InProcessEvaluator,
-    JobResult,
     Normalizer,
     Population,
     PopulationResult,
     ProcessPoolEvaluator,
-    StateMoments,
     assemble,
     make_jobs,
 )
 
-from ._env import TaskIdsAndSavedBy, attach_env, check_spaces
+from ._env import TaskIdsAndSavedBy, algorithm_name, attach_env, check_options
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 
 EVALUATION_MODES = ("auto", "envs", "vec_env")
+
+SelfPopulationAlgorithm = TypeVar("SelfPopulationAlgorithm", bound="PopulationAlgorithm")
+
+# the SB3-side options of CEM's and LSRS's constructors that go to PopulationAlgorithm.__init__ as they are given
+_SB3_OPTIONS = ("n_workers", "envs_per_worker", "worker_env", "worker_timeout", "evaluation", "policy_kwargs",
+                "stats_window_size", "tensorboard_log", "seed", "verbose", "device")
+# those of them _env.check_options checks
+_CHECKED_OPTIONS = ("n_workers", "envs_per_worker", "worker_timeout", "stats_window_size", "seed", "verbose")
+# the method's hyperparameters PopulationAlgorithm.__init__ takes (and sets) itself
+_BASE_HYPERPARAMETERS = ("episodes_per_candidate", "normalize_observations", "reward_offset", "zero_policy")
 
 
 # ------------------------------------------------------------------------------------
@@ -130,43 +140,32 @@ class VecEnvEvaluator:
         obs = env.reset()
 
         pending = list(reversed(jobs))  # pop() takes jobs in order
-        job_of: list = [None] * n
         pool_params = np.repeat(population.base[None, :], n, axis=0)  # idle sub-envs act with the base
-        ret_raw = [0.0] * n
         ep_steps = [0] * n  # steps into each sub-env's current episode (job or not)
-        job_steps = [0] * n  # steps of the current job
-        moments = StateMoments(n, obs_dim)
-        finished: list[JobResult] = []
 
         def where(i: int) -> str:
-            job = job_of[i]
+            job = acc.jobs[i]
             what = f"candidate {job.candidate}, episode {job.episode}" if job is not None else "no job (idle)"
             return (f"step {ep_steps[i]} of sub-env {i} ({what}); the VecEnv was seeded with {vec_seed} "
                     f"(sub-env i gets {vec_seed} + i) at the start of this population")
+
+        acc = EpisodeAccumulator(n, obs_dim, self.task, reward_offset, where=lambda i: "at " + where(i),
+                                 where_reset=lambda i: "at reset, " + where(i))
+        job_of = acc.jobs
 
         def start(i: int, first_obs: np.ndarray) -> None:
             """Sub-env i, at the start of an episode, takes the next job, or idles with the base."""
             if pending:
                 job = pending.pop()
-                job_of[i] = job
                 pool_params[i] = params[job.candidate]
-                ret_raw[i], job_steps[i] = 0.0, 0
-                if not np.isfinite(first_obs).all():  # no policy acted yet: the env's own fault
-                    raise EvaluationError(f"{self.task}: non-finite observation at reset, {where(i)}")
-                moments.restart(i, first_obs)
+                acc.start(i, job, first_obs)
             else:
                 job_of[i] = None
                 pool_params[i] = population.base
 
         def finish(i: int, diverged: str | None = None) -> None:
             """Record sub-env i's job; a diverged one leaves the sub-env idle until its episode ends."""
-            job, length = job_of[i], job_steps[i]
-            if diverged is None and not np.isfinite(ret_raw[i]):
-                diverged = f"{self.task}: non-finite return {ret_raw[i]} at {where(i)}"
-            mean, var = moments.moments(i, length)
-            finished.append(JobResult(job, ret_raw[i], ret_raw[i] + reward_offset * length, length, mean, var,
-                                      diverged))
-            job_of[i] = None
+            acc.finish(i, diverged)
             pool_params[i] = population.base
 
         x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
@@ -177,13 +176,13 @@ class VecEnvEvaluator:
             finite = np.isfinite(x).all(axis=1)
             for i in busy:
                 if not finite[i]:  # the last step blew this candidate up
-                    finish(i, f"{self.task}: non-finite observation at {where(i)}")
+                    finish(i, "non-finite observation")
             busy = [i for i in busy if finite[i]]
             if not finite.all():  # diverged or idle sub-envs: any finite input will do, their steps are not used
                 x = np.where(np.isfinite(x), x, 0.0)
             if busy:
                 rows = slice(None) if len(busy) == n else busy
-                moments.add(rows, x[rows])
+                acc.add_states(rows, x[rows])
             if normalizer is not None:
                 x = (x - normalizer.mean) / normalizer.std
             actions = self.head.actions(pool_params, x)
@@ -195,14 +194,8 @@ class VecEnvEvaluator:
             raw_rewards = np.asarray(raw_rewards, dtype=np.float64).reshape(n)
             x = np.asarray(obs, dtype=np.float64).reshape(n, obs_dim)
             for i in range(n):
-                if job_of[i] is not None:
-                    if np.isfinite(raw_rewards[i]):
-                        ret_raw[i] += float(raw_rewards[i])
-                        job_steps[i] += 1
-                    else:
-                        message = f"{self.task}: non-finite reward {raw_rewards[i]} at {where(i)}"
-                        job_steps[i] += 1  # the step was taken: it counts
-                        finish(i, message)
+                if job_of[i] is not None and not acc.step(i, raw_rewards[i]):
+                    finish(i)  # a non-finite reward: the step counts, the job diverged there
                 ep_steps[i] += 1
                 if dones[i]:
                     if job_of[i] is not None:
@@ -213,8 +206,11 @@ class VecEnvEvaluator:
             if on_step is not None and not on_step(
                 {"n_envs": n, "actions": actions, "new_obs": obs, "rewards": rewards, "dones": dones, "infos": infos}
             ):
-                raise EvaluationStopped(len(finished))
-        return assemble(finished, n_cand, episodes, obs_dim, population)
+                raise EvaluationStopped(len(acc.finished))
+        return assemble(acc.finished, n_cand, episodes, obs_dim, population)
+
+    def close(self) -> None:
+        """Nothing to release: the VecEnv belongs to the algorithm (the :class:`PopulationEvaluator` contract)."""
 
 
 # ------------------------------------------------------------------------------------
@@ -243,14 +239,23 @@ class _TimestepProgressBar(ProgressBarCallback):
 class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
     """Base of :class:`pg_ext.sb3.CEM` and :class:`pg_ext.sb3.LSRS`: an ask/tell searcher on SB3 envs.
 
-    Subclasses build their searcher (:meth:`_make_searcher`), name the current solution
-    (:meth:`_solution`), refresh scheduled hyperparameters (:meth:`_before_ask`) and
-    log what an iteration did (:meth:`_record`).
+    Subclasses name their core config, searcher and its solution (:attr:`_config_class`,
+    :attr:`_searcher_class`, :attr:`_solution_name`; :attr:`_schedules`) and log what an
+    iteration did (:meth:`_record`); their constructor hands its arguments to :meth:`_init_search`.
     """
 
     policy_aliases: ClassVar[dict[str, type[SearchPolicy]]] = {"LinearPolicy": LinearPolicy, "MlpPolicy": MlpPolicy}
     supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box, spaces.Discrete)
     policy: SearchPolicy
+    #: the core config of the method's hyperparameters (``CEMConfig``, ``LSRSConfig``)
+    _config_class: ClassVar[type]
+    #: the core ask/tell searcher (``CEMSearcher``, ``LSRSSearcher``) and its attribute holding the current solution
+    _searcher_class: ClassVar[type]
+    _solution_name: ClassVar[str]
+    #: the hyperparameters that may be a schedule of the progress remaining (the config holds their value)
+    _schedules: ClassVar[tuple[str, ...]] = ()
+    #: the hyperparameter that is SB3's ``learning_rate`` (logged, scheduled); None: 0
+    _learning_rate_name: ClassVar[str | None] = None
 
     def __init__(
         self,
@@ -312,6 +317,42 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
             self._attach_env(env)
             self._check_workers()
 
+    def _init_search(self, arguments: dict[str, Any]) -> None:
+        """The constructor of CEM and LSRS, from the arguments of their ``__init__`` (its ``locals()``).
+
+        Invalid hyperparameters fail before any env is built: :func:`pg_ext.sb3._env.check_options`
+        checks the SB3 side's, the core config (:meth:`_config`, a schedule at its start value)
+        the method's. Each of the method's hyperparameters becomes an attribute, its value as the
+        config checked it (a schedule stays the schedule given); then the policy and searcher
+        are built unless ``_init_setup_model=False``.
+        """
+        check_options(type(self).__name__, **{name: arguments[name] for name in _CHECKED_OPTIONS})
+        config = self._config(1.0, arguments)
+        fields = {f.name for f in dataclasses.fields(config)}
+        hyperparameters = {name: (value if name in self._schedules and callable(value) else getattr(config, name))
+                           for name, value in arguments.items() if name in fields}
+        PopulationAlgorithm.__init__(
+            self, arguments["policy"], arguments["env"],
+            learning_rate=hyperparameters[self._learning_rate_name] if self._learning_rate_name else 0.0,
+            **{name: hyperparameters[name] for name in _BASE_HYPERPARAMETERS},
+            **{name: arguments[name] for name in _SB3_OPTIONS},
+        )
+        for name, value in hyperparameters.items():
+            if name not in _BASE_HYPERPARAMETERS:
+                setattr(self, name, value)
+        if arguments["_init_setup_model"]:
+            self._setup_model()
+
+    def _config(self, progress_remaining: float = 1.0, values: dict[str, Any] | None = None):
+        """The core config (:attr:`_config_class`) of the hyperparameters in ``values`` (default: this
+        model's attributes), the schedules among them evaluated at ``progress_remaining``."""
+        values = vars(self) if values is None else values
+        fields = {f.name: values[f.name] for f in dataclasses.fields(self._config_class)}
+        for name in self._schedules:
+            if callable(fields[name]):
+                fields[name] = fields[name](progress_remaining)
+        return self._config_class(**fields)
+
     # ---- env -------------------------------------------------------------------------
 
     def _attach_env(self, env: GymEnv | str) -> None:
@@ -358,20 +399,22 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
 
     # ---- model -----------------------------------------------------------------------
 
-    @abstractmethod
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
-        """The core searcher (``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
+        """The core searcher (:attr:`_searcher_class`: ``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
+        return self._searcher_class(theta, obs_dim, self._config(1.0), seed=seed)
 
-    @abstractmethod
     def _solution(self) -> np.ndarray:
-        """The current solution: LSRS's theta, CEM's mean."""
+        """The current solution (the searcher's :attr:`_solution_name`): LSRS's theta, CEM's mean."""
+        return getattr(self._searcher, self._solution_name)
 
-    @abstractmethod
     def _set_solution(self, theta: np.ndarray) -> None:
         """Move the search to ``theta`` (after ``set_parameters``)."""
+        setattr(self._searcher, self._solution_name, np.asarray(theta, dtype=np.float64).copy())
 
     def _before_ask(self) -> None:
-        """Refresh scheduled hyperparameters (a function of ``_current_progress_remaining``)."""
+        """Refresh the searcher's config: the hyperparameters (schedules evaluated now) are the attributes',
+        so changes after ``load()`` apply."""
+        self._searcher.config = self._config(self._current_progress_remaining)
 
     @abstractmethod
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
@@ -458,25 +501,27 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
         return self.evaluation
 
     def learn(
-        self,
+        self: SelfPopulationAlgorithm,
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1,
-        tb_log_name: str = "run",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
-    ):
+    ) -> SelfPopulationAlgorithm:
         """Search for ``total_timesteps`` env steps (finishing the population in progress), as SB3's ``learn``.
 
         :param total_timesteps: env steps to train on (a lower bound: the last population is completed)
         :param callback: callback(s) called at every step; returning False stops training
         :param log_interval: iterations (populations) between two logger dumps
-        :param tb_log_name: the name of the run for TensorBoard
+        :param tb_log_name: the name of the run for TensorBoard (None: the algorithm's, ``"CEM"`` or ``"LSRS"``)
         :param reset_num_timesteps: whether to reset ``num_timesteps`` (and the episode buffers)
         :param progress_bar: display a tqdm/rich progress bar
         :return: the trained model
         """
         self._check_workers()
+        if tb_log_name is None:
+            tb_log_name = algorithm_name(type(self))
         total_timesteps, callback = self._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name,
                                                       progress_bar)
         callback.on_training_start(locals(), globals())

@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Callable, ClassVar, TypeVar
+from typing import Any, Callable, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv
 
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.search import extra_noise_schedule
 from pg_ext.core.searchers import CEMConfig, CEMSearcher
 
-from ._env import check_options
 from ._population_glue import PopulationAlgorithm
 from .policies import SearchPolicy
-
-SelfCEM = TypeVar("SelfCEM", bound="CEM")
-
 
 class CEM(PopulationAlgorithm):
     """
@@ -88,6 +83,9 @@ class CEM(PopulationAlgorithm):
     """
 
     _algorithm_name: ClassVar[str] = "CEM"  # what save() records and load() checks
+    _config_class: ClassVar[type] = CEMConfig
+    _searcher_class: ClassVar[type] = CEMSearcher
+    _solution_name: ClassVar[str] = "mean"
 
     def __init__(
         self,
@@ -119,46 +117,8 @@ class CEM(PopulationAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
-        # invalid hyperparameters fail here, before any env is built: core's CEMConfig checks each,
-        # _env.check_options the SB3 side's
-        check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
-                      worker_timeout=worker_timeout, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
-        config = self._config(locals())
-        super().__init__(
-            policy, env, learning_rate=0.0, episodes_per_candidate=config.episodes_per_candidate,
-            normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
-            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env,
-            worker_timeout=worker_timeout, evaluation=evaluation,
-            zero_policy=config.zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
-        )
-        self.population_size = config.population_size
-        self.elite = config.elite
-        self.init_std = config.init_std
-        self.extra_noise = config.extra_noise
-        self.extra_noise_decay = config.extra_noise_decay
-        self.extra_noise_schedule = config.extra_noise_schedule
-        self.common_random_numbers = config.common_random_numbers
-        if _init_setup_model:
-            self._setup_model()
-
-    def _config(self, values: dict[str, Any] | None = None) -> CEMConfig:
-        """The core config of the hyperparameters in ``values`` (default: this model's attributes)."""
-        values = vars(self) if values is None else values
-        return CEMConfig(**{f.name: values[f.name] for f in dataclasses.fields(CEMConfig)})
-
-    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> CEMSearcher:
-        return CEMSearcher(theta, obs_dim, self._config(), seed=seed)
-
-    def _solution(self) -> np.ndarray:
-        return self._searcher.mean
-
-    def _set_solution(self, theta: np.ndarray) -> None:
-        self._searcher.mean = np.asarray(theta, dtype=np.float64).copy()
-
-    def _before_ask(self) -> None:
-        # the hyperparameters are the attributes': changes after load() apply
-        self._searcher.config = self._config()
+        # checked (core's CEMConfig the method's, _env.check_options the SB3 side's) before any env is built
+        self._init_search(locals())
 
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
         searcher = self._searcher
@@ -167,19 +127,6 @@ class CEM(PopulationAlgorithm):
         self.logger.record("train/mean_norm", float(np.linalg.norm(searcher.mean)))
         if not searcher.uses_improvement_rule:
             self.logger.record("train/extra_noise", extra_noise_schedule_fn(searcher.iteration - 1, searcher.config))
-
-    def learn(
-        self: SelfCEM,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "CEM",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfCEM:
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-
-    learn.__doc__ = PopulationAlgorithm.learn.__doc__
 
 
 def extra_noise_schedule_fn(iteration: int, config: CEMConfig) -> float:

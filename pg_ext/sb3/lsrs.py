@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Callable, ClassVar, TypeVar
+from typing import Any, Callable, ClassVar
 
 import gymnasium as gym
-import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
 
-from ._env import check_options
 from ._population_glue import PopulationAlgorithm
 from .policies import SearchPolicy
-
-SelfLSRS = TypeVar("SelfLSRS", bound="LSRS")
-
 
 class LSRS(PopulationAlgorithm):
     """
@@ -92,6 +86,11 @@ class LSRS(PopulationAlgorithm):
     """
 
     _algorithm_name: ClassVar[str] = "LSRS"  # what save() records and load() checks
+    _config_class: ClassVar[type] = LSRSConfig
+    _searcher_class: ClassVar[type] = LSRSSearcher
+    _solution_name: ClassVar[str] = "theta"
+    _schedules: ClassVar[tuple[str, ...]] = ("noise_std", "step_size")
+    _learning_rate_name: ClassVar[str | None] = "step_size"  # SB3's learning_rate: logged, scheduled
 
     def __init__(
         self,
@@ -125,55 +124,9 @@ class LSRS(PopulationAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
-        # invalid hyperparameters fail here, before any env is built: core's LSRSConfig checks each
-        # (a schedule at its start value), _env.check_options the SB3 side's
-        check_options(type(self).__name__, n_workers=n_workers, envs_per_worker=envs_per_worker,
-                      worker_timeout=worker_timeout, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
-        config = self._config(1.0, locals())
-        noise_std = noise_std if callable(noise_std) else config.noise_std
-        step_size = step_size if callable(step_size) else config.step_size
-        super().__init__(
-            policy, env, learning_rate=step_size, episodes_per_candidate=config.episodes_per_candidate,
-            normalize_observations=config.normalize_observations, reward_offset=config.reward_offset,
-            n_workers=n_workers, envs_per_worker=envs_per_worker, worker_env=worker_env,
-            worker_timeout=worker_timeout, evaluation=evaluation,
-            zero_policy=config.zero_policy, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, seed=seed, verbose=verbose, device=device,
-        )
-        self.n_directions = config.n_directions
-        self.n_top = config.n_top
-        self.noise_std = noise_std
-        self.step_size = step_size
-        self.antithetic = config.antithetic
-        self.directions = config.directions
-        self.update = config.update
-        self.scale_by_return_std = config.scale_by_return_std
-        self.common_random_numbers = config.common_random_numbers
-        if _init_setup_model:
-            self._setup_model()
-
-    def _config(self, progress_remaining: float, values: dict[str, Any] | None = None) -> LSRSConfig:
-        """The core config of the hyperparameters in ``values`` (default: this model's attributes),
-        the schedules ``noise_std`` and ``step_size`` evaluated at ``progress_remaining``."""
-        values = vars(self) if values is None else values
-        fields = {f.name: values[f.name] for f in dataclasses.fields(LSRSConfig)}
-        for name in ("noise_std", "step_size"):
-            if callable(fields[name]):
-                fields[name] = fields[name](progress_remaining)
-        return LSRSConfig(**fields)
-
-    def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int) -> LSRSSearcher:
-        return LSRSSearcher(theta, obs_dim, self._config(1.0), seed=seed)
-
-    def _solution(self) -> np.ndarray:
-        return self._searcher.theta
-
-    def _set_solution(self, theta: np.ndarray) -> None:
-        self._searcher.theta = np.asarray(theta, dtype=np.float64).copy()
-
-    def _before_ask(self) -> None:
-        # the hyperparameters (schedules evaluated now) are the attributes': changes after load() apply
-        self._searcher.config = self._config(self._current_progress_remaining)
+        # checked (core's LSRSConfig the method's, a schedule at its start value; _env.check_options the
+        # SB3 side's) before any env is built
+        self._init_search(locals())
 
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
         cfg = self._searcher.config
@@ -181,16 +134,3 @@ class LSRS(PopulationAlgorithm):
         self.logger.record("train/learning_rate", cfg.step_size)
         for key in ("step_norm", "theta_norm", "return_mean", "return_max"):
             self.logger.record(f"train/{key}", info[key])
-
-    def learn(
-        self: SelfLSRS,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "LSRS",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfLSRS:
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-
-    learn.__doc__ = PopulationAlgorithm.learn.__doc__

@@ -8,8 +8,8 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
-from pg_ext.core.critics import advantage, advantage_moments, clipped_surrogate_loss, \
-    consistency_penalty, make_q_critic, make_v_critic, q_target_loss, q_td_loss, v_target_loss, v_td_loss
+from pg_ext.core.critics import advantage, clipped_surrogate_loss, make_q_critic, make_v_critic, \
+    normalize_advantages, qvac_critic_losses, uses_clipped_surrogate
 from pg_ext.core.returns import lambda_returns
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
 from pg_ext.core.validation import validate_qvac_hyperparameters
@@ -183,24 +183,18 @@ class QVAC(EpisodicOnPolicyAlgorithm):
 
         def step(idx: th.Tensor) -> dict[str, th.Tensor]:
             obs = tr["obs"][idx]
-            if one_step:
-                q_loss = q_td_loss(self.q_critic, obs, u[idx], tr["rewards"][idx], tr["next_obs"][idx], u_next[idx],
-                                   tr["terminated"][idx], self.gamma)
-                v_loss = v_td_loss(self.v_critic, obs, tr["rewards"][idx], tr["next_obs"][idx],
-                                   tr["terminated"][idx], self.gamma)
-            else:
-                q_loss = q_target_loss(self.q_critic, obs, u[idx], targets[idx])
-                v_loss = v_target_loss(self.v_critic, obs, targets[idx])
-            loss = q_loss + v_loss
-            out = {"q_loss": q_loss.detach(), "v_loss": v_loss.detach()}
-            if self.consistency_coef > 0:
-                sampled = enc(self.policy.sample(obs, self.rng.generator, n_samples=self.n_consistency_samples))
-                penalty = consistency_penalty(self.q_critic, self.v_critic, obs, sampled)
-                loss = loss + self.consistency_coef * penalty
-                out["consistency"] = penalty.detach()
+            losses = qvac_critic_losses(
+                self.q_critic, self.v_critic, obs, u[idx], tr["rewards"][idx], tr["next_obs"][idx],
+                u_next[idx] if one_step else None, tr["terminated"][idx], self.gamma,
+                targets=None if one_step else targets[idx], consistency_coeff=self.consistency_coef,
+                sample_actions=lambda: enc(self.policy.sample(obs, self.rng.generator,
+                                                              n_samples=self.n_consistency_samples)))
+            out = {"q_loss": losses.q.detach(), "v_loss": losses.v.detach()}
+            if losses.penalty is not None:
+                out["consistency"] = losses.penalty.detach()
             self.q_optimizer.zero_grad()
             self.v_optimizer.zero_grad()
-            loss.backward()
+            losses.total.backward()
             self.q_optimizer.step()
             self.v_optimizer.step()
             return out
@@ -215,7 +209,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         with th.no_grad():
             a = advantage(self.q_critic, self.v_critic, p["obs"], self.policy.encode_actions(p["actions"]))
         if self.normalize_advantage:
-            a = a / advantage_moments(a, p["mask"] > 0)[1].clamp(min=1e-8)
+            a = normalize_advantages(a, p["mask"] > 0)
         p["advantage"] = a * p["mask"]
         return p
 
@@ -263,7 +257,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         info = self._fit_critics()
         p = self.advantage_weights()
         real = p["mask"] > 0
-        if self.n_actor_epochs == 1 and self.clip_range is None:
+        if not uses_clipped_surrogate(self.n_actor_epochs, self.clip_range):
             grad_J, layout = self.actor_gradient(p)
             info.update(self._ascent_step(grad_J, layout, p["obs"][real]))
         else:
