@@ -48,7 +48,7 @@ class RunningStat:
         self.mean = self.mean + delta / self.n
         self.m2 = self.m2 + delta * (x - self.mean)
 
-    def merge(self, other: "RunningStat") -> None:
+    def merge(self, other: RunningStat) -> None:
         if other.n == 0:
             return
         n = self.n + other.n

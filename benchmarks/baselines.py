@@ -91,7 +91,7 @@ def summarize(est, exact=None, ref_label="mean (batch)"):
             row["max_z"] = float(np.max(np.abs(mean - exact) / se))
             row["mse"] = float(np.mean(((e - exact) ** 2).sum(1)))
         rows[label] = row
-    for label, row in rows.items():
+    for row in rows.values():
         row["var_ratio"] = row["totvar"] / rows[ref_label]["totvar"]
         if "mse" in row:
             row["mse_ratio"] = row["mse"] / rows[ref_label]["mse"]
@@ -120,10 +120,10 @@ def paired_bias(est, biased, unbiased, exact):
 
 
 def leave_one_out_gain(rows, est, exact=None):
-    b, l = rows["optimal (batch)"], rows["optimal (leave-one-out)"]
-    msg = f"leave-one-out vs batch optimal: variance x{l['totvar'] / b['totvar']:.3f}"
+    b, loo = rows["optimal (batch)"], rows["optimal (leave-one-out)"]
+    msg = f"leave-one-out vs batch optimal: variance x{loo['totvar'] / b['totvar']:.3f}"
     if exact is not None:
-        msg += f", MSE x{l['mse'] / b['mse']:.3f}"
+        msg += f", MSE x{loo['mse'] / b['mse']:.3f}"
         bias, se = paired_bias(est, "optimal (batch)", "optimal (leave-one-out)", exact)
         msg += (f"; bias of batch optimal (paired against leave-one-out): |E[g_batch - g_loo]| / |grad J| = "
                 f"{bias:.4f} +- {se:.4f}")

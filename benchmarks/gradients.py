@@ -80,7 +80,7 @@ def print_part(header: str, quality) -> None:
 def lqr_part(args) -> tuple[object, Path]:
     t0 = time.perf_counter()
     K = 0.5 * DEAN.optimal_gain()
-    methods = list(METHODS) + ["pg-value-exact"]
+    methods = [*list(METHODS), "pg-value-exact"]
     q = gradient_quality("lqr/dean", K, methods, sample_counts=counts(args.lqr_counts), repeats=args.lqr_repeats,
                          seed=args.seed, sigma=0.3)
     wall = time.perf_counter() - t0

@@ -5,9 +5,10 @@
 A long suite can be split over processes, sessions or machines (``--tasks``/``--algos``
 picking disjoint parts, each with its own ``--out``); this appends to ``<into>/runs.jsonl``
 the finished (``status: ok``) records of the sources whose run key has no ok record there
-yet (a failed record does not block its rerun), in the sources' order, and prints how many it took and skipped. Failed records are never
-merged: a failed run is simply run again by the next suite. Like a runner, it holds the
-folder's lock while it writes, and is refused while a runner works on ``--into``.
+yet (a failed record does not block its rerun), in the sources' order, and prints how many it
+took and skipped. Failed records are never merged: a failed run is simply run again by the next
+suite. Like a runner, it holds the folder's lock while it writes, and is refused while a runner
+works on ``--into``.
 """
 
 from __future__ import annotations

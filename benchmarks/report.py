@@ -245,7 +245,7 @@ def comparison_table(grouped) -> str:
     for task in sorted(grouped):
         by_algo = grouped[task]
         common = equal_steps(by_algo)
-        at_common = lambda r: return_at(r["curve"], common)  # noqa: E731
+        at_common = lambda r, common=common: return_at(r["curve"], common)  # noqa: E731
         theirs = _best(by_algo, BUILTINS, at_common)
         ours = _best(by_algo, OURS, at_common)
         if theirs is None or ours is None:

@@ -61,7 +61,7 @@ def train_and_evaluate(Algo, env_id: str, timesteps: int, workdir: str) -> float
     eval_env = VecNormalize.load(os.path.join(workdir, "vecnormalize.pkl"), make_vec_env(env_id, n_envs=1, seed=200))
     eval_env.training, eval_env.norm_reward = False, False
     model = Algo.load(os.path.join(workdir, "model"), env=eval_env)
-    mean_reward, std_reward = evaluate_policy(model, eval_env, n_eval_episodes=3, deterministic=True)
+    mean_reward, _std_reward = evaluate_policy(model, eval_env, n_eval_episodes=3, deterministic=True)
 
     obs = eval_env.reset()
     for _ in range(10):

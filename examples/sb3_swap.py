@@ -30,7 +30,7 @@ def main(Algo, total_timesteps: int = 10_000, workdir: str = tempfile.gettempdir
     model = Algo("MlpPolicy", env, verbose=0, seed=0)
     model.learn(total_timesteps=total_timesteps)
 
-    mean_reward, std_reward = evaluate_policy(model, model.get_env(), n_eval_episodes=10)
+    mean_reward, _std_reward = evaluate_policy(model, model.get_env(), n_eval_episodes=10)
 
     path = os.path.join(workdir, f"cartpole_{Algo.__name__.lower()}")
     model.save(path)
@@ -40,7 +40,7 @@ def main(Algo, total_timesteps: int = 10_000, workdir: str = tempfile.gettempdir
     obs = env.reset()
     for _ in range(100):
         action, _states = model.predict(obs, deterministic=True)
-        obs, rewards, dones, infos = env.step(action)
+        obs, _rewards, _dones, _infos = env.step(action)
     return mean_reward
 
 

@@ -89,7 +89,7 @@ def main(argv=None) -> None:
 
     pbar = tqdm(total=args.total_frames)
     start = time.time()
-    for i, data in enumerate(collector):
+    for data in collector:
         # 2. fit the critics (8.14), (8.16), (8.15)
         for _ in range(args.critic_steps):
             critic_losses = loss_module.critic_loss(data)

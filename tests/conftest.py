@@ -2,8 +2,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
-from helpers_sb3 import CARTPOLE  # noqa: E402
+import pytest
+from helpers_sb3 import CARTPOLE
 
 
 @pytest.fixture

@@ -43,7 +43,7 @@ def test_a_torn_last_line_is_skipped_and_errors_are_recorded(tmp_path):
     bad = RunSpec("torchrl/A2C", "classic/CartPole-v1", 0, 10, EvalSchedule(every=5))
     records = run_suite([bad], tmp_path / "other", workers=1, progress=False)
     assert records[0]["status"] == "error" and "continuous action space" in records[0]["error"]
-    with pytest.raises(ValueError, match="unknown algorithm 'sb3/NoSuch'; known: .*sb3/PPO"):
+    with pytest.raises(ValueError, match=r"unknown algorithm 'sb3/NoSuch'; known: .*sb3/PPO"):
         get_runner("sb3/NoSuch")
 
 
@@ -190,7 +190,7 @@ def test_return_at_equal_steps_takes_the_last_evaluation_before():
 
     curve = [[0, -5.0], [150_000, 10.0], [300_000, 20.0], [200_192, 30.0]]
     assert return_at([[0, -5.0], [150_000, 10.0], [300_000, 20.0]], 200_000) == 10.0
-    assert return_at(curve[:2] + [[200_192, 30.0]], 200_000) == 30.0  # a small overshoot counts as the budget
+    assert return_at([*curve[:2], [200192, 30.0]], 200_000) == 30.0  # a small overshoot counts as the budget
     assert return_at([[0, -5.0]], 200_000) == -5.0
 
 
@@ -236,7 +236,7 @@ def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q(monkeypa
     # the reward of the first step, by hand: torque clipped at 2
     np.testing.assert_allclose(r0[1, 0], -(2.0 ** 2 + 0.1 * 7.9 ** 2 + 0.001 * 2.0 ** 2))
     assert thd1[1, 0] == 8.0  # 7.9 + (15 sin(2) + 6) 0.05 > 8: the speed clip
-    v, v_se = qa.true_v(policy, theta, theta_dot, first_actions=4, rollouts=2)
+    _v, v_se = qa.true_v(policy, theta, theta_dot, first_actions=4, rollouts=2)
     np.testing.assert_allclose(v_se, 0.0, atol=1e-12)
 
 

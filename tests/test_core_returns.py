@@ -120,7 +120,7 @@ def _n_step_mixture(rewards, next_values, gamma, lam):
     L = len(rewards)
     out = []
     for k in range(L):
-        def n_step(n):
+        def n_step(n, k=k):
             return sum(gamma ** j * rewards[k + j] for j in range(n)) + gamma ** n * next_values[k + n - 1]
         longest = L - k
         g = sum((1 - lam) * lam ** (n - 1) * n_step(n) for n in range(1, longest))

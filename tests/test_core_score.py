@@ -195,7 +195,7 @@ def test_step_weights_discounting():
     g = 0.9
     R = sum(g**k * rewards[:, k] for k in range(4))
     torch.testing.assert_close(step_weights(batch, "whole", g), R[:, None].expand(2, 4))
-    G = torch.stack([sum(g ** (l - k) * rewards[:, l] for l in range(k, 4)) for k in range(4)], 1)
+    G = torch.stack([sum(g ** (t - k) * rewards[:, t] for t in range(k, 4)) for k in range(4)], 1)
     torch.testing.assert_close(step_weights(batch, "reward_to_go", g, state_discount=False), G)
     torch.testing.assert_close(step_weights(batch, "reward_to_go", g), G * g ** torch.arange(4, dtype=F64))
 
@@ -255,14 +255,14 @@ def test_bad_input_raises_clear_errors():
         policy_gradient(lp, params, batch, form="gae")
     with pytest.raises(ValueError, match="unknown optimal_estimate"):
         policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="jackknife")
-    with pytest.raises(ValueError, match="needs batch.values"):
+    with pytest.raises(ValueError, match=r"needs batch.values"):
         policy_gradient(lp, params, batch, baseline="value", form="reward_to_go")
     with_values = TrajectoryBatch(obs, actions, rewards, values=torch.zeros_like(rewards), dtype=F64)
     with pytest.raises(ValueError, match="form='reward_to_go'"):
         policy_gradient(lp, params, with_values, baseline="value")
     with pytest.raises(ValueError, match="does not use it"):
         policy_gradient(lp, params, with_values, baseline="mean", form="reward_to_go")
-    with pytest.raises(ValueError, match="reference.values"):
+    with pytest.raises(ValueError, match=r"reference.values"):
         policy_gradient(lp, params, with_values, baseline="optimal", form="reward_to_go",
                         optimal_estimate="independent", reference=batch)
     with pytest.raises(ValueError, match="reference"):

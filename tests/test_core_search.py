@@ -30,6 +30,7 @@ from pg_ext.core.search import (
     select_top_directions,
 )
 from pg_ext.envs.lqr import DEAN
+import itertools
 
 K_TEST = 0.5 * DEAN.optimal_gain()
 THETA = K_TEST.ravel()
@@ -267,7 +268,7 @@ def test_least_squares_cosine_rises_with_m_and_passes_0_95_at_m_2304_noisy_crn_J
     for j, (m, repeats) in enumerate(schedule):
         estimates = antithetic_estimates(repeats, m, SIGMA, seed=100 + j)
         mean_cosines.append(np.mean([cosine(e, EXACT_GRADIENT) for e in estimates]))
-    assert all(a < b for a, b in zip(mean_cosines, mean_cosines[1:])), mean_cosines
+    assert all(a < b for a, b in itertools.pairwise(mean_cosines)), mean_cosines
     assert mean_cosines[-2] < 0.95 < mean_cosines[-1], mean_cosines
 
 

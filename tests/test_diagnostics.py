@@ -124,7 +124,7 @@ def test_estimates_shape_seeding_and_pairing():
     assert not np.allclose(G, dg.estimate_gradients("pg-optimal", "lqr/dean", K_HALF, 400, 3, seed=8, horizon=20))
     assert not np.allclose(G[0], G[1])  # repeats are independent draws
     # all methods at once give exactly what separate calls give (the likelihood-ratio ones share batches)
-    methods = list(dg.METHODS) + ["pg-value-exact"]
+    methods = [*list(dg.METHODS), "pg-value-exact"]
     together = dg.estimate_gradients_paired(methods, "lqr/dean", K_HALF, 720, 2, seed=1, horizon=20)
     for m in methods:
         alone = dg.estimate_gradients(m, "lqr/dean", K_HALF, 720, 2, seed=1, horizon=20)
@@ -152,7 +152,7 @@ def test_true_gradient():
 
 
 def test_errors_are_clear():
-    with pytest.raises(ValueError, match="unknown method 'pg-magic'; known: .*'qvac'"):
+    with pytest.raises(ValueError, match=r"unknown method 'pg-magic'; known: .*'qvac'"):
         dg.estimate_gradients("pg-magic", "lqr/dean", K_HALF, 1000, 1)
     with pytest.raises(ValueError, match="'fd' needs at least 1800 env steps"):
         dg.estimate_gradients("fd", "lqr/dean", K_HALF, 1000, 1)

@@ -74,7 +74,7 @@ def test_three_makers_agree(task_id):
     gym_env.action_space.seed(0)
     for _ in range(5):
         action = gym_env.action_space.sample()
-        obs, reward, terminated, truncated, _ = gym_env.step(action)
+        obs, reward, _terminated, _truncated, _ = gym_env.step(action)
         td["action"] = _torchrl_action(rl_env, action, spec.discrete)
         td = rl_env.step(td)["next"]
         np.testing.assert_allclose(td["observation"].numpy(), obs, rtol=1e-5, atol=1e-5)
@@ -87,7 +87,7 @@ def test_three_makers_agree(task_id):
     # and the first observations are gymnasium's reset(seed=...)'s
     np.testing.assert_array_equal(gym_env.reset(seed=3)[0], first)
     np.testing.assert_array_equal(vec_obs[1], gym_env.reset(seed=4)[0])
-    vec_obs, rewards, dones, infos = vec_env.step(np.stack([gym_env.action_space.sample()] * 2))
+    vec_obs, rewards, _dones, _infos = vec_env.step(np.stack([gym_env.action_space.sample()] * 2))
     assert vec_obs.shape == (2, *obs_shape) and rewards.shape == (2,)
     vec_env.close()
     rl_env.close()
@@ -98,7 +98,7 @@ def test_same_horizon_everywhere(task_id):
     spec = get_task(task_id)
     gym_env = make_gym_env(task_id, seed=0)
     action = np.zeros(gym_env.action_space.shape, dtype=gym_env.action_space.dtype)
-    for step in range(1, spec.horizon + 1):
+    for step in range(1, spec.horizon + 1):  # noqa: B007 - read after the loop
         _, _, terminated, truncated, _ = gym_env.step(action)
         assert not terminated
         if truncated:

@@ -140,7 +140,8 @@ def _relative_difference(a: dict, b: dict) -> float:
 
 def _assert_close(name: str, got: dict, expected: dict) -> None:
     rel = _relative_difference(got, expected)
-    print(f"\n{name}: relative difference {rel:.3e} (||grad|| {sum(float(v.pow(2).sum()) for v in expected.values()) ** 0.5:.3e})")
+    norm = sum(float(v.pow(2).sum()) for v in expected.values()) ** 0.5
+    print(f"\n{name}: relative difference {rel:.3e} (||grad|| {norm:.3e})")
     assert rel < RTOL
     for k in expected:
         torch.testing.assert_close(got[k], expected[k], rtol=RTOL, atol=RTOL * float(expected[k].abs().max()) + 1e-12)

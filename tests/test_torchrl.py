@@ -218,7 +218,7 @@ def test_pg_optimal_baseline_rejects_batches_without_trajectory_structure():
     actor, _ = _actor()
     loss = PGLoss(actor, baseline="optimal")
     td = _batch()
-    with pytest.raises(TrajectoryLayoutError, match="flat batch.*split_trajs=True"):
+    with pytest.raises(TrajectoryLayoutError, match=r"flat batch.*split_trajs=True"):
         loss(td.reshape(-1))  # e.g. replay-buffer samples
     two_episodes = td.clone()
     two_episodes["next", "done"][0, 3] = True
@@ -360,13 +360,13 @@ def test_qvac_rejects_a_discrete_actor_and_a_critic_without_the_action():
     torch.manual_seed(0)
     discrete = ProbabilisticActor(TensorDictModule(nn.Linear(D_OBS, 4), ["observation"], ["logits"]),
                                   in_keys=["logits"], distribution_class=OneHotCategorical)
-    with pytest.raises(ValueError, match="QVACLoss needs a continuous action space.*OneHotCategorical"):
+    with pytest.raises(ValueError, match=r"QVACLoss needs a continuous action space.*OneHotCategorical"):
         QVACLoss(discrete, _qvalue(), _value())
     actor, _ = _actor()
     with pytest.raises(ValueError, match="must include the action key"):
         QVACLoss(actor, _value(), _value())
     env = make_batched_env("classic/CartPole-v1", 2)
-    with pytest.raises(ValueError, match="QVAC needs a continuous action space.*OneHot"):
+    with pytest.raises(ValueError, match=r"QVAC needs a continuous action space.*OneHot"):
         QVACTrainer.from_env(env, actor=discrete, qvalue=_qvalue(), value=_value(), total_frames=10)
     env.close()
 
@@ -406,7 +406,7 @@ def test_qvac_minibatch_critic_losses_are_means_over_the_transitions():
     for key in ("loss_qvalue", "loss_value"):
         torch.testing.assert_close(on_all[key], whole[key], rtol=1e-5, atol=1e-6)
         torch.testing.assert_close((10 * parts[0][key] + 33 * parts[1][key]) / 43, whole[key], rtol=1e-5, atol=1e-6)
-    with pytest.raises(KeyError, match="QVACLoss.transitions"):
+    with pytest.raises(KeyError, match=r"QVACLoss.transitions"):
         loss.minibatch_critic_loss(td.reshape(-1))
     with pytest.raises(KeyError, match="add_advantage"):
         loss.surrogate_loss(flat)
@@ -504,7 +504,7 @@ def test_entropy_bonus_is_minus_coeff_times_the_mean_entropy_and_moves_only_the_
 
 
 def test_qvac_entropy_bonus_rides_with_every_actor_loss_and_reaches_the_stepper():
-    actor, net = _actor()
+    actor, _net = _actor()
     loss = QVACLoss(actor, _qvalue(), _value(), consistency_coeff=0.0, entropy_coeff=0.05, clip_epsilon=0.2)
     td = _batch(lengths=[9, 5, 9, 9, 2, 9])
     flat = loss.add_advantage(loss.transitions(td))
@@ -769,7 +769,7 @@ def test_search_refuses_a_discrete_policy_of_the_wrong_width_and_multi_discrete_
 
     from pg_ext.torchrl.search import _ActionWriter
 
-    with pytest.raises(ValueError, match="CEM acts on continuous, OneHot and Categorical action specs.*MultiOneHot"):
+    with pytest.raises(ValueError, match=r"CEM acts on continuous, OneHot and Categorical action specs.*MultiOneHot"):
         _ActionWriter(MultiOneHot(nvec=[2, 3]), "CEM", "action")
 
 

@@ -204,5 +204,5 @@ class TestQVACLossInputs(_LossInputsBase):
         with pytest.raises(ValueError, match="non-finite reward"):
             loss.add_advantage(bad)
         del bad["next", "terminated"]
-        with pytest.raises(KeyError, match="no 'next.terminated'"):
+        with pytest.raises(KeyError, match=r"no 'next.terminated'"):
             loss.minibatch_critic_loss(bad)

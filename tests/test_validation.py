@@ -188,15 +188,13 @@ BAD_SHARED = [
     ("critic_learning_rate", 0.0), ("critic_learning_rate", NAN), ("critic", "cubic"),
     ("stats_window_size", 0), ("seed", -1),
 ]
-BAD_PG = BAD_SHARED + [
-    ("baseline", "median"), ("returns", "discounted"), ("baseline_estimate", "independent"),
-    ("state_discount", "yes"),
-]
-BAD_QVAC = BAD_SHARED + [
-    ("gae_lambda", 1.5), ("gae_lambda", NAN), ("n_actor_epochs", 0), ("n_actor_epochs", 2.5),
-    ("actor_batch_size", 0), ("actor_batch_size", 16.5), ("clip_range", 0.0), ("clip_range", -0.2),
-    ("clip_range", NAN), ("consistency_coef", -1.0), ("consistency_coef", INF), ("n_consistency_samples", 0),
-    ("rollout", "segments"), ("critic_target", "mc"), ("normalize_advantage", "yes"),
+BAD_PG = [*BAD_SHARED, ("baseline", "median"), ("returns", "discounted"), ("baseline_estimate", "independent"),
+          ("state_discount", "yes")]
+BAD_QVAC = [
+    *BAD_SHARED, ("gae_lambda", 1.5), ("gae_lambda", NAN), ("n_actor_epochs", 0), ("n_actor_epochs", 2.5),
+    ("actor_batch_size", 0), ("actor_batch_size", 16.5), ("clip_range", 0.0), ("clip_range", -0.2), ("clip_range", NAN),
+    ("consistency_coef", -1.0), ("consistency_coef", INF), ("n_consistency_samples", 0), ("rollout", "segments"),
+    ("critic_target", "mc"), ("normalize_advantage", "yes"),
 ]
 
 
@@ -398,7 +396,7 @@ def test_pg_load_and_set_env_take_a_gymnasium_id(saved):
 
 def test_load_from_a_file_object_leaves_it_readable(saved):
     with open(saved[0]["CEM"], "rb") as f:
-        with pytest.raises(ValueError, match="saved by pg_ext.sb3.cem.CEM"):
+        with pytest.raises(ValueError, match=r"saved by pg_ext.sb3.cem.CEM"):
             LSRS.load(f)
         assert f.tell() == 0
         assert isinstance(CEM.load(f), CEM)

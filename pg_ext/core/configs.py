@@ -35,12 +35,20 @@ are given, and stores them as plain Python values.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
-__all__ = ["PGConfig", "QVACConfig", "PG_DEFAULTS", "QVAC_DEFAULTS", "PG_TORCHRL_NAMES", "QVAC_TORCHRL_NAMES",
-           "FORM_OF_RETURNS"]
+__all__ = [
+    "FORM_OF_RETURNS",
+    "PG_DEFAULTS",
+    "PG_TORCHRL_NAMES",
+    "QVAC_DEFAULTS",
+    "QVAC_TORCHRL_NAMES",
+    "PGConfig",
+    "QVACConfig",
+]
 
 # SB3 PG's ``returns`` as core's (and PGLoss's) ``form`` of policy_gradient: (8.11)/(8.12) or (8.8)
 FORM_OF_RETURNS = {"reward_to_go": "reward_to_go", "trajectory": "whole"}

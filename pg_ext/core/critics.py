@@ -28,7 +28,8 @@ Shapes: any leading batch shape; observations ``(..., obs_dim)``, actions
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from typing import NamedTuple
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -37,35 +38,35 @@ from torch import nn
 from pg_ext.core.returns import td_targets
 
 __all__ = [
-    "MAX_LOG_RATIO",
     "CRITIC_KINDS",
-    "TD_TARGETS",
     "LSTD_METHODS",
+    "MAX_LOG_RATIO",
+    "TD_TARGETS",
     "Critic",
+    "CriticLosses",
     "QCritic",
     "VCritic",
-    "make_q_critic",
-    "make_v_critic",
+    "advantage",
     "advantage_actor_loss",
-    "normalize_advantages",
-    "uses_clipped_surrogate",
-    "CriticLosses",
-    "qvac_critic_losses",
-    "segment_ends",
-    "clipped_surrogate_loss",
-    "importance_ratio",
-    "q_target_loss",
-    "v_target_loss",
-    "linear_features",
-    "quadratic_features",
     "batch_next_actions",
-    "q_td_loss",
-    "v_td_loss",
+    "clipped_surrogate_loss",
+    "consistency_penalty",
+    "importance_ratio",
+    "least_squares_fit",
+    "linear_features",
     "lstd_q",
     "lstd_v",
-    "least_squares_fit",
-    "advantage",
-    "consistency_penalty",
+    "make_q_critic",
+    "make_v_critic",
+    "normalize_advantages",
+    "q_target_loss",
+    "q_td_loss",
+    "quadratic_features",
+    "qvac_critic_losses",
+    "segment_ends",
+    "uses_clipped_surrogate",
+    "v_target_loss",
+    "v_td_loss",
 ]
 
 CRITIC_KINDS = ("linear", "quadratic", "mlp")

@@ -86,7 +86,7 @@ class RunningObservationStats:
             raise ValueError(f"observations must be finite; observation {int(bad[0])} of the batch is not")
         return obs
 
-    def update(self, observations) -> "RunningObservationStats":
+    def update(self, observations) -> RunningObservationStats:
         """Add a batch ``(n, *shape)`` (or one observation ``shape``) to the statistics, in place.
 
         The batch's own mean and variance are computed in two passes and merged with
@@ -100,7 +100,7 @@ class RunningObservationStats:
         )
         return self
 
-    def merge(self, other: "RunningObservationStats") -> "RunningObservationStats":
+    def merge(self, other: RunningObservationStats) -> RunningObservationStats:
         """The statistics of both samples together, as a new object (neither input changes)."""
         if not isinstance(other, RunningObservationStats):
             raise ValueError(f"can only merge RunningObservationStats; got {type(other).__name__}")
@@ -143,7 +143,7 @@ class RunningObservationStats:
             "std_floor": np.asarray(self.std_floor, dtype=np.float64),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> "RunningObservationStats":
+    def load_state_dict(self, state: dict[str, Any]) -> RunningObservationStats:
         """Restore statistics written by :meth:`state_dict` (shapes must match). Returns self."""
         missing = {"count", "mean", "var"} - set(state)
         if missing:

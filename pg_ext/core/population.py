@@ -40,7 +40,8 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -93,7 +94,7 @@ class LinearPolicyHead(_PoolHead):
     def n_params(self) -> int:
         return self.act_dim * self.obs_dim + (self.act_dim if self.bias else 0)
 
-    def pool(self, n: int) -> "_LinearPool":
+    def pool(self, n: int) -> _LinearPool:
         """Weights for a pool of n envs, loaded per env when it starts a job."""
         return _LinearPool(self, n)
 
@@ -181,7 +182,7 @@ class TorchPolicyHead(_PoolHead):
         """The module's current parameters as one float64 vector (the order ``actions`` uses)."""
         return np.concatenate([p.detach().cpu().double().numpy().ravel() for p in self.module.parameters()])
 
-    def pool(self, n: int) -> "_TorchPool":
+    def pool(self, n: int) -> _TorchPool:
         return _TorchPool(self, n)
 
 
@@ -620,11 +621,11 @@ class Normalizer:
     std: np.ndarray
 
     @classmethod
-    def from_stats(cls, stats: RunningObservationStats) -> "Normalizer":
+    def from_stats(cls, stats: RunningObservationStats) -> Normalizer:
         return cls(stats.mean.copy(), stats.std.copy())
 
 
-def evaluate_jobs(
+def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per env step
     envs: Sequence[Any],
     head: LinearPolicyHead | TorchPolicyHead,
     parameters: np.ndarray,
@@ -676,7 +677,7 @@ def evaluate_jobs(
         job = pending.pop()
         try:
             obs, _ = pool[i].reset(seed=job.seed)
-        except Exception as err:  # noqa: BLE001 - re-raised with the job named
+        except Exception as err:
             raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
         obs_buf[i] = obs
         acc.start(i, job, obs_buf[i])
@@ -705,7 +706,7 @@ def evaluate_jobs(
         for k, i in enumerate(live):
             try:
                 next_obs, reward, terminated, truncated, _ = pool[i].step(actions[k])
-            except Exception as err:  # noqa: BLE001 - re-raised with the job named
+            except Exception as err:
                 job = acc.jobs[i]
                 raise EvaluationError(
                     f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
@@ -1139,7 +1140,7 @@ class ProcessPoolEvaluator:
         raise describe_failure(self.task, item, payload)
 
     def close(self) -> None:
-        for proc, conn in self._workers:
+        for _, conn in self._workers:
             with contextlib.suppress(BrokenPipeError, OSError):
                 conn.send(None)
         for proc, conn in self._workers:
@@ -1164,7 +1165,8 @@ def population_obs_dim(head, results: Sequence[JobResult]) -> int:
 
 
 class InProcessEvaluator:
-    """A :class:`PopulationEvaluator` on envs held in this process (:func:`evaluate_jobs`), as :class:`ProcessPoolEvaluator`."""
+    """A :class:`PopulationEvaluator` on envs held in this process (:func:`evaluate_jobs`), as
+    :class:`ProcessPoolEvaluator`."""
 
     def __init__(self, envs: Sequence[Any], head, task: str = "env"):
         self.envs, self.head, self.task = list(envs), head, task

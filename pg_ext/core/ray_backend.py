@@ -55,7 +55,8 @@ class _EnvActor:
 
 
 class RayEvaluator:
-    """Evaluate populations over ``n_workers`` Ray actors: a :class:`~pg_ext.core.population.PopulationEvaluator`, as ``ProcessPoolEvaluator``.
+    """Evaluate populations over ``n_workers`` Ray actors: a
+    :class:`~pg_ext.core.population.PopulationEvaluator`, as ``ProcessPoolEvaluator``.
 
     :param env_spec: a pg_ext task id, a gymnasium id, or a picklable env factory
     :param head: the batched policy
@@ -150,4 +151,4 @@ class RayEvaluator:
         self.close()
 
 
-__all__ = ["RayEvaluator", "EvaluationError"]
+__all__ = ["EvaluationError", "RayEvaluator"]

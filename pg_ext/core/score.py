@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -39,24 +39,24 @@ from torch.func import functional_call, grad, vjp, vmap
 from pg_ext.core.returns import discounted_return, reward_to_go
 
 __all__ = [
+    "BASELINES",
+    "BASELINE_ESTIMATES",
+    "FORMS",
     "LinearGaussianPolicy",
     "ParamLayout",
-    "TrajectoryBatch",
     "PolicyGradient",
-    "BASELINES",
-    "FORMS",
-    "BASELINE_ESTIMATES",
-    "policy_parameters",
+    "TrajectoryBatch",
     "make_log_prob_fn",
-    "trajectory_scores",
-    "weighted_trajectory_scores",
-    "scores_and_weighted_scores",
-    "step_weights",
     "mean_baseline_weights",
     "optimal_baseline",
     "optimal_baseline_leave_one_out",
     "policy_gradient",
+    "policy_parameters",
+    "scores_and_weighted_scores",
     "set_ascent_grad",
+    "step_weights",
+    "trajectory_scores",
+    "weighted_trajectory_scores",
 ]
 
 BASELINES = ("none", "mean", "optimal", "value")
@@ -116,7 +116,7 @@ class LinearGaussianPolicy(nn.Module):
 # --------------------------------------------------------------------------- parameters
 
 
-def policy_parameters(module: nn.Module) -> "OrderedDict[str, torch.Tensor]":
+def policy_parameters(module: nn.Module) -> OrderedDict[str, torch.Tensor]:
     """The module's trainable parameters as a name -> detached tensor dict (the ``params`` of
     :func:`make_log_prob_fn`); frozen parameters and buffers stay inside the module."""
     return OrderedDict((n, p.detach()) for n, p in module.named_parameters() if p.requires_grad)
@@ -130,7 +130,7 @@ class ParamLayout:
     shapes: tuple[torch.Size, ...]
 
     @classmethod
-    def of(cls, params: Mapping[str, torch.Tensor]) -> "ParamLayout":
+    def of(cls, params: Mapping[str, torch.Tensor]) -> ParamLayout:
         return cls(tuple(params), tuple(t.shape for t in params.values()))
 
     @property
@@ -148,7 +148,7 @@ class ParamLayout:
         parts = [t.reshape(*t.shape[:batch_dims], -1) for t in tensors.values()]
         return torch.cat(parts, dim=-1)
 
-    def unflatten(self, flat: torch.Tensor) -> "OrderedDict[str, torch.Tensor]":
+    def unflatten(self, flat: torch.Tensor) -> OrderedDict[str, torch.Tensor]:
         """Split a ``(*batch, p)`` tensor back into named ``(*batch, *shape)`` tensors."""
         if flat.shape[-1] != self.size:
             raise ValueError(f"flat vector has {flat.shape[-1]} entries; the layout has {self.size}")
@@ -488,7 +488,7 @@ class PolicyGradient:
     per_trajectory: torch.Tensor | None = None
     baseline: torch.Tensor | None = None
 
-    def as_dict(self) -> "OrderedDict[str, torch.Tensor]":
+    def as_dict(self) -> OrderedDict[str, torch.Tensor]:
         """``grad`` as named tensors shaped like the policy's parameters."""
         return self.layout.unflatten(self.grad)
 
@@ -505,11 +505,12 @@ def check_policy_gradient_options(baseline: str, form: str, optimal_estimate: st
             raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
 
 
-def policy_gradient(log_prob_fn: LogProbFn, params: Mapping[str, torch.Tensor], batch: TrajectoryBatch, *,
-                    baseline: str = "mean", form: str = "whole", gamma: float = 1.0,
-                    optimal_estimate: str = "batch", mean_estimate: str = "batch",
-                    reference: TrajectoryBatch | None = None, state_discount: bool = True,
-                    per_trajectory: bool = False) -> PolicyGradient:
+def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and baselines
+        log_prob_fn: LogProbFn, params: Mapping[str, torch.Tensor], batch: TrajectoryBatch, *,
+        baseline: str = "mean", form: str = "whole", gamma: float = 1.0,
+        optimal_estimate: str = "batch", mean_estimate: str = "batch",
+        reference: TrajectoryBatch | None = None, state_discount: bool = True,
+        per_trajectory: bool = False) -> PolicyGradient:
     """Likelihood-ratio policy gradient (8.8) / (8.11) with a baseline (8.3.1, 8.5.1).
 
     grad J ~ (1/n) sum_j sum_k grad log u_theta(u_k^j | x_k^j) (w_k^j - b), with w the

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -416,7 +416,7 @@ def _n_elite(n: int, elite_fraction: float) -> int:
     if not 0.0 < elite_fraction <= 1.0:
         raise ValueError(f"elite_fraction must be in (0, 1]; got {elite_fraction}")
     # The small tolerance keeps e.g. 0.29 * 100 = 28.999999999999996 at 29 elites.
-    return max(1, int(math.floor(elite_fraction * n + 1e-9)))
+    return max(1, math.floor(elite_fraction * n + 1e-9))
 
 
 def cem_elite_update(

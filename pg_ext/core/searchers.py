@@ -69,7 +69,7 @@ class _Searcher:
     """What both searchers hold besides their parameters: the config, the seed, the iteration
     count, ARS V2's observation statistics and the population asked and not yet told."""
 
-    def __init__(self, obs_dim: int, config: "LSRSConfig | CEMConfig", seed: int):
+    def __init__(self, obs_dim: int, config: LSRSConfig | CEMConfig, seed: int):
         self.config = config
         self.seed = int(seed)
         self.iteration = 0
@@ -84,7 +84,7 @@ class _Searcher:
 @dataclass
 class _RolloutConfig:
     """The fields LSRSConfig and CEMConfig share: how candidates are rolled out and where the
-    search starts. Every field of a config is checked in its ``__post_init__``, once for the
+    search starts. Every field of a config is checked when it is built, once for the
     SB3 and TorchRL faces (:mod:`pg_ext.core.validation`)."""
 
     normalize_observations: bool = True
@@ -93,7 +93,7 @@ class _RolloutConfig:
     reward_offset: float = 0.0
     zero_policy: bool = True
 
-    def __post_init__(self, owner: str = "search") -> None:
+    def _check_rollout_fields(self, owner: str) -> None:
         self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
         self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
         self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
@@ -136,7 +136,7 @@ class LSRSConfig(_RolloutConfig):
         check_choice("directions", self.directions, ("gaussian", "coordinate"), owner=owner)
         check_choice("update", self.update, ("ars", "least_squares"), owner=owner)
         self.scale_by_return_std = check_bool("scale_by_return_std", self.scale_by_return_std, owner=owner)
-        super().__post_init__(owner)
+        self._check_rollout_fields(owner)
         if self.update == "ars" and not self.antithetic and self.directions == "gaussian":
             raise ValueError(f"{owner}: the ARS update needs antithetic pairs; use update='least_squares' for one-sided "
                              "(8.6)")
@@ -338,7 +338,7 @@ class CEMConfig(_RolloutConfig):
                                                  owner=f"{owner} (extra_noise_schedule='geometric')")
         else:
             self.extra_noise_decay = check_float("extra_noise_decay", self.extra_noise_decay, 0, owner=owner)
-        super().__post_init__(owner)
+        self._check_rollout_fields(owner)
 
 
 class CEMSearcher(_Searcher):

@@ -63,7 +63,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -89,25 +89,25 @@ from .rollouts import GymSimulator, LQRSimulator, exact_lqr_values, time_to_go_f
 
 __all__ = [
     "METHODS",
-    "SEARCH_METHODS",
     "SCORE_METHODS",
+    "SEARCH_METHODS",
     "UNBIASED_METHODS",
+    "GradientQuality",
     "GradientSetting",
-    "gradient_setting",
-    "min_samples",
-    "estimate_gradients",
-    "estimate_gradients_paired",
+    "QualityRow",
     "TrueGradient",
-    "true_gradient",
     "cosine_similarity",
     "cosine_to",
-    "pairwise_cosine",
-    "QualityRow",
-    "quality_row",
-    "GradientQuality",
-    "gradient_quality",
+    "estimate_gradients",
+    "estimate_gradients_paired",
     "format_quality_table",
+    "gradient_quality",
+    "gradient_setting",
+    "min_samples",
+    "pairwise_cosine",
     "plot_gradient_quality",
+    "quality_row",
+    "true_gradient",
 ]
 
 F64 = torch.float64
@@ -185,7 +185,8 @@ def gradient_setting(task_id: str, **overrides) -> GradientSetting:
     values.update({k: v for k, v in overrides.items() if v is not None})
     setting = GradientSetting(task_id, **values)
     if not setting.sigma > 0:
-        raise ValueError(f"sigma must be positive (the likelihood-ratio methods need a stochastic policy); got {setting.sigma}")
+        raise ValueError("sigma must be positive (the likelihood-ratio methods need a stochastic policy); "
+                         f"got {setting.sigma}")
     if not 1 <= setting.horizon <= spec.horizon:
         raise ValueError(f"horizon must be in [1, {spec.horizon}] for {task_id}; got {setting.horizon}")
     if not (setting.search_std > 0 and setting.fd_step > 0):

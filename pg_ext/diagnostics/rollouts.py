@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
 from pg_ext.envs.lqr import LQRSystem
 
-__all__ = ["LQRNoise", "LQRSimulator", "GymSimulator", "time_to_go_features", "exact_lqr_values"]
+__all__ = ["GymSimulator", "LQRNoise", "LQRSimulator", "exact_lqr_values", "time_to_go_features"]
 
 _SEED_LIMIT = 2**31 - 1
 
@@ -43,7 +44,7 @@ def time_to_go_features(obs: np.ndarray, horizon: int, offset: int = 0) -> np.nd
     obs = np.asarray(obs)
     T = obs.shape[1]
     ttg = (horizon - np.arange(T) - offset) / horizon
-    return np.concatenate([obs, np.broadcast_to(ttg[None, :, None], obs.shape[:2] + (1,))], axis=-1)
+    return np.concatenate([obs, np.broadcast_to(ttg[None, :, None], (*obs.shape[:2], 1))], axis=-1)
 
 
 def exact_lqr_values(system: LQRSystem, K: np.ndarray, sigma: float):
@@ -84,7 +85,7 @@ class LQRNoise:
     def __len__(self) -> int:
         return self.x0.shape[0]
 
-    def take(self, index) -> "LQRNoise":
+    def take(self, index) -> LQRNoise:
         index = np.asarray(index)
         return LQRNoise(self.x0[index], self.eps[index], self.w[index])
 

@@ -12,6 +12,15 @@ from .registry import TASKS, TaskSpec, get_task, list_tasks
 register_gym_envs()
 
 __all__ = [
-    "DEAN", "LQREnv", "LQRSystem", "TASKS", "TaskSpec", "get_task", "list_tasks",
-    "make_gym_env", "make_torchrl_env", "make_vec_env", "register_gym_envs",
+    "DEAN",
+    "TASKS",
+    "LQREnv",
+    "LQRSystem",
+    "TaskSpec",
+    "get_task",
+    "list_tasks",
+    "make_gym_env",
+    "make_torchrl_env",
+    "make_vec_env",
+    "register_gym_envs",
 ]

@@ -19,6 +19,7 @@ infinite-horizon gain. K has shape (action_dim, state_dim) = (3, 3).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -200,7 +201,7 @@ class LQREnv(gym.Env):
     ``horizon`` steps.
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, system: LQRSystem = DEAN, horizon: int | None = None, noise_std: float | None = None):
         if horizon is not None or noise_std is not None:

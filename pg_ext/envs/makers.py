@@ -18,7 +18,8 @@ from __future__ import annotations
 import functools
 import os
 import warnings
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np

@@ -18,6 +18,14 @@ from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 from .qvac import QVAC
 
 __all__ = [
-    "CEM", "LSRS", "PG", "QVAC", "LinearPolicy", "MlpPolicy", "SearchPolicy",
-    "ActorPolicy", "LinearActorPolicy", "MlpActorPolicy",
+    "CEM",
+    "LSRS",
+    "PG",
+    "QVAC",
+    "ActorPolicy",
+    "LinearActorPolicy",
+    "LinearPolicy",
+    "MlpActorPolicy",
+    "MlpPolicy",
+    "SearchPolicy",
 ]

@@ -40,7 +40,8 @@ import sys
 import time
 import warnings
 from abc import abstractmethod
-from typing import Any, Callable, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -116,7 +117,7 @@ class VecEnvEvaluator:
         vec_normalize = unwrap_vec_normalize(vec_env)
         self._original_reward = vec_normalize if vec_normalize is not None and vec_normalize.norm_reward else None
 
-    def evaluate(
+    def evaluate(  # noqa: C901 - the VecEnv's step loop stays one function
         self,
         population: Population,
         episodes: int,
@@ -188,7 +189,7 @@ class VecEnvEvaluator:
             actions = self.head.actions(pool_params, x)
             try:
                 obs, rewards, dones, infos = env.step(actions)
-            except Exception as err:  # noqa: BLE001 - re-raised with the population named
+            except Exception as err:
                 raise EvaluationError(f"{self.task}: vec_env.step failed: {err!r}; seed {vec_seed}") from err
             raw_rewards = self._original_reward.get_original_reward() if self._original_reward is not None else rewards
             raw_rewards = np.asarray(raw_rewards, dtype=np.float64).reshape(n)

@@ -38,7 +38,7 @@ from torch import nn
 
 from ._env import check_spaces
 
-__all__ = ["ActorPolicy", "MlpActorPolicy", "LinearActorPolicy", "CategoricalActions"]
+__all__ = ["ActorPolicy", "CategoricalActions", "LinearActorPolicy", "MlpActorPolicy"]
 
 
 class CategoricalActions(th.distributions.Categorical):

@@ -77,7 +77,7 @@ from pg_ext.core.validation import validate_pg_hyperparameters
 from ._env import TaskIdsAndSavedBy, attach_env, check_options, check_spaces
 from .ac_policies import ActorPolicy, LinearActorPolicy, MlpActorPolicy
 
-__all__ = ["PG", "EpisodicOnPolicyAlgorithm", "EpisodeBuffer", "Segment", "TorchRNG"]
+__all__ = ["PG", "EpisodeBuffer", "EpisodicOnPolicyAlgorithm", "Segment", "TorchRNG"]
 
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
 

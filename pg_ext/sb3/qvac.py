@@ -158,7 +158,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return state_dicts + ["q_critic", "v_critic", "q_optimizer", "v_optimizer"], variables
+        return [*state_dicts, "q_critic", "v_critic", "q_optimizer", "v_optimizer"], variables
 
     # ---- the update ----------------------------------------------------------------------
 

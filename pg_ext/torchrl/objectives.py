@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -87,7 +87,7 @@ class _Features:
     dtypes: tuple
 
     @classmethod
-    def of(cls, td: TensorDictBase, keys: Sequence[NestedKey]) -> "_Features":
+    def of(cls, td: TensorDictBase, keys: Sequence[NestedKey]) -> _Features:
         missing = [k for k in keys if k not in td.keys(True)]
         if missing:
             raise KeyError(f"the batch has no entry {[_key_str(k) for k in missing]} (the networks' in_keys); "
@@ -284,7 +284,7 @@ def _scalar_per_step(td: TensorDictBase, key: NestedKey, what: str) -> torch.Ten
         t = t.squeeze(-1)
     if t.shape != td.batch_size:
         raise ValueError(f"{what} {_key_str(key)!r} must hold one scalar per step (shape {tuple(td.batch_size)} or "
-                         f"{tuple(td.batch_size) + (1,)}); got {tuple(t.shape)}")
+                         f"{(*tuple(td.batch_size), 1)}); got {tuple(t.shape)}")
     return t
 
 
@@ -1096,8 +1096,8 @@ class QVACLoss(_ChapterLoss):
 
     def surrogate_loss(self, flat: TensorDictBase) -> TensorDictBase:
         """``loss_objective``: the surrogate of (8.17) (:func:`pg_ext.core.critics.clipped_surrogate_loss`;
-        its ratio clipped to ``clip_epsilon`` when that is set) on transitions with :meth:`add_advantage`'s data; at the sampling
-        parameters its gradient is (8.17)'s estimate. Also ``clip_fraction`` and ``approx_kl``."""
+        its ratio clipped to ``clip_epsilon`` when that is set) on transitions with :meth:`add_advantage`'s data; at the
+        sampling parameters its gradient is (8.17)'s estimate. Also ``clip_fraction`` and ``approx_kl``."""
         if ("qvac", "advantage") not in flat.keys(True):
             raise KeyError("QVACLoss.surrogate_loss takes transitions after QVACLoss.add_advantage(transitions)")
         log_prob, old = self._log_prob(flat), flat.get(("qvac", "log_prob"))

@@ -171,7 +171,7 @@ class _SeededReset:
                 td = env.reset(list_of_kwargs=[{"seed": s} for s in seeds])
                 self._checked = True
                 return td
-            except Exception as err:  # noqa: BLE001 - the sub-envs' reset takes no seed: fall back, once
+            except Exception as err:
                 if self._checked:
                     raise
                 warnings.warn(f"the sub-envs of {type(_base_env(env)).__name__} do not take reset(seed=...) "
@@ -342,7 +342,7 @@ class _CastSubEnv:
     ``reset(seed=)`` and ``step``.
     """
 
-    __slots__ = ("env", "observation_space", "_obs_dtype", "_round_reward", "_action_dtype")
+    __slots__ = ("_action_dtype", "_obs_dtype", "_round_reward", "env", "observation_space")
 
     def __init__(self, env, observation_space, obs_dtype, reward_dtype, action_dtype):
         self.env = env
@@ -380,7 +380,7 @@ class _PolicyHead:
     ``Unbounded`` spec casts to its dtype).
     """
 
-    def __init__(self, policy: "_BatchedPolicy", obs_key: NestedKey, obs_shape: torch.Size, obs_dtype: torch.dtype,
+    def __init__(self, policy: _BatchedPolicy, obs_key: NestedKey, obs_shape: torch.Size, obs_dtype: torch.dtype,
                  action_key: NestedKey, spec, linear: bool):
         self.policy, self.obs_key, self.obs_shape, self.obs_dtype = policy, obs_key, obs_shape, obs_dtype
         self.action_key = action_key
@@ -395,7 +395,7 @@ class _PolicyHead:
         self.obs_np = torch.empty((), dtype=obs_dtype).numpy().dtype
         self.exact: dict[int, bool] = {}  # batch size -> the matmul equals the vmapped policy
 
-    def pool(self, n: int) -> "_PolicyPool":
+    def pool(self, n: int) -> _PolicyPool:
         return _PolicyPool(self, n)
 
 
@@ -469,7 +469,7 @@ def _transforms(env: EnvBase) -> list | None:
     return out
 
 
-def _gym_pool(search: "_PopulationSearch") -> tuple[list[_CastSubEnv], _PolicyHead, int | None] | None:
+def _gym_pool(search: _PopulationSearch) -> tuple[list[_CastSubEnv], _PolicyHead, int | None] | None:
     """The sub-envs, policy head and horizon of the fast path, or None where it does not apply.
 
     It applies when stepping the sub-envs directly is what the TorchRL env would do:
@@ -656,7 +656,7 @@ class _PopulationSearch(ABC):
             bad = alive & ~torch.isfinite(r)
             r_np = r.numpy()
             if bool(bad.any()):  # the step was taken: it counts
-                acc.diverge_rows(bad.numpy(), lambda i: f"non-finite reward {float(r_np[i])}", took_step=True)
+                acc.diverge_rows(bad.numpy(), lambda i, r_np=r_np: f"non-finite reward {float(r_np[i])}", took_step=True)
                 alive.masked_fill_(bad, False)
             acc.add_rewards(r_np, alive.numpy())
             done = nxt.get(self._done_key).reshape(B, -1).any(-1)

@@ -1,4 +1,5 @@
-"""Trainers for :class:`~pg_ext.torchrl.PGLoss` and :class:`~pg_ext.torchrl.QVACLoss`, in the style of ``torchrl.trainers.algorithms``.
+"""Trainers for :class:`~pg_ext.torchrl.PGLoss` and :class:`~pg_ext.torchrl.QVACLoss`, in the style of
+``torchrl.trainers.algorithms``.
 
 Both subclass TorchRL's :class:`~torchrl.trainers.algorithms.OnPolicyTrainer` (collection,
 hooks, logging, checkpointing, progress bar), without its GAE hook and replay buffer: the
@@ -29,7 +30,7 @@ from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hy
 
 from .objectives import PGLoss, QVACLoss
 
-__all__ = ["PGTrainer", "QVACTrainer", "QVACOptimizationStepper"]
+__all__ = ["PGTrainer", "QVACOptimizationStepper", "QVACTrainer"]
 
 
 def _env_keys(env: EnvBase, trainer_kwargs: dict) -> dict:
@@ -110,7 +111,7 @@ class PGTrainer(OnPolicyTrainer):
                  learning_rate: float = _PG.learning_rate, value_learning_rate: float | None = _PG.critic_learning_rate,
                  split_trajs: bool = True,
                  loss_kwargs: Mapping[str, Any] | None = None, collector_kwargs: Mapping[str, Any] | None = None,
-                 **trainer_kwargs: Any) -> "PGTrainer":
+                 **trainer_kwargs: Any) -> PGTrainer:
         """Build a PG trainer from an env, an actor and (for ``baseline="value"``) a critic.
 
         Constructs a :class:`~torchrl.collectors.Collector` that resets the env at every
@@ -318,7 +319,7 @@ class QVACTrainer(OnPolicyTrainer):
                  critic_steps: int = _QVAC.n_critic_epochs, actor_steps: int = _QVAC.n_actor_epochs,
                  minibatch_size: int | None = _QVAC.minibatch_size,
                  loss_kwargs: Mapping[str, Any] | None = None,
-                 collector_kwargs: Mapping[str, Any] | None = None, **trainer_kwargs: Any) -> "QVACTrainer":
+                 collector_kwargs: Mapping[str, Any] | None = None, **trainer_kwargs: Any) -> QVACTrainer:
         """Build a QVAC trainer from an env, an actor, a q critic and a v critic.
 
         Constructs a :class:`~torchrl.collectors.Collector` (its batches are in time order,
