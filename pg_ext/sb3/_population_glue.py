@@ -69,6 +69,8 @@ from pg_ext.core.population import (
     ProcessPoolEvaluator,
     assemble,
     make_jobs,
+    run_iteration,
+    solution_of,
 )
 
 from ._env import TaskIdsAndSavedBy, algorithm_name, attach_env, check_options
@@ -404,10 +406,6 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
         """The core searcher (:attr:`_searcher_class`: ``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
         return self._searcher_class(theta, obs_dim, self._config(1.0), seed=seed)
 
-    def _solution(self) -> np.ndarray:
-        """The current solution (the searcher's :attr:`_solution_name`): LSRS's theta, CEM's mean."""
-        return getattr(self._searcher, self._solution_name)
-
     def _set_solution(self, theta: np.ndarray) -> None:
         """Move the search to ``theta`` (after ``set_parameters``)."""
         setattr(self._searcher, self._solution_name, np.asarray(theta, dtype=np.float64).copy())
@@ -439,7 +437,7 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
 
     def _sync_policy(self) -> None:
         """Make the SB3 policy the current solution, with the normalisation the next population uses."""
-        self.policy.set_flat_parameters(self._solution())
+        self.policy.set_flat_parameters(solution_of(self._searcher))
         normalizer = self._searcher.normalizer()
         if normalizer is None:
             self.policy.set_observation_normalization(None, None)
@@ -461,7 +459,7 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
         """
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
         theta = self.policy.get_flat_parameters()
-        if not np.array_equal(theta, self._solution().astype(np.float32).astype(np.float64)):
+        if not np.array_equal(theta, solution_of(self._searcher).astype(np.float32).astype(np.float64)):
             self._set_solution(theta)
 
     def _excluded_save_params(self) -> list[str]:
@@ -552,12 +550,10 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
         return self
 
     def _iteration(self, path: str, evaluator, callback: BaseCallback) -> bool:
-        """One population: ask, evaluate (calling the callback), tell. False: a callback asked to stop."""
-        self._before_ask()
-        population, seeds = self._searcher.ask()
-        normalizer = self._searcher.normalizer()
+        """One population through core's :func:`~pg_ext.core.population.run_iteration`: ask, evaluate
+        (calling the callback: ``on_rollout_start``, ``on_step`` per env step, ``on_rollout_end``), tell.
+        False: a callback asked to stop (the searcher stays at the last complete population)."""
         episodes = self.episodes_per_candidate
-        callback.on_rollout_start()
 
         def on_env_steps(k: int) -> bool:
             for _ in range(k):
@@ -572,7 +568,8 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
             callback.update_locals(step_locals)
             return callback.on_step()
 
-        try:
+        def evaluate(population: Population, seeds: np.ndarray, normalizer: Normalizer | None) -> PopulationResult:
+            callback.on_rollout_start()
             if path == "vec_env":
                 result = evaluator.evaluate(population, episodes, seeds, normalizer, self.reward_offset, on_vec_step)
             elif path == "envs":
@@ -583,15 +580,20 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
                 # the workers ran the steps; the callback sees them now, one call per env step
                 if not on_env_steps(result.timesteps):
                     raise EvaluationStopped(0)
+            if path != "vec_env":  # the Monitor infos never reached us: report the episodes as Monitor would
+                self._update_info_buffer([
+                    {"episode": {"r": round(float(r), 6), "l": int(n),
+                                 "t": round(time.time() - self.start_time / 1e9, 6)}}
+                    for r, n in zip(result.episode_returns.ravel(), result.lengths.ravel())
+                ])
+            callback.on_rollout_end()
+            return result
+
+        try:
+            outcome = run_iteration(self._searcher, evaluate, before_ask=self._before_ask)
         except EvaluationStopped:
             return False
-        if path != "vec_env":  # the Monitor infos never reached us: report the episodes as Monitor would
-            self._update_info_buffer([
-                {"episode": {"r": round(float(r), 6), "l": int(n), "t": round(time.time() - self.start_time / 1e9, 6)}}
-                for r, n in zip(result.episode_returns.ravel(), result.lengths.ravel())
-            ])
-        callback.on_rollout_end()
-        info = self._searcher.tell(result)
+        info, result = outcome.info, outcome.result
         self._n_updates += 1
         self._sync_policy()
         self.logger.record("train/iteration", self._searcher.iteration)
