@@ -55,8 +55,8 @@ from __future__ import annotations
 import functools
 import time
 import warnings
-from abc import ABC, abstractmethod
-from typing import Any
+import dataclasses
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -79,6 +79,7 @@ from pg_ext.core.population import (
     evaluate_jobs,
     make_jobs,
     run_iteration,
+    solution_of,
 )
 from pg_ext.core.score import ParamLayout, policy_parameters
 from pg_ext.core.searchers import CEMConfig, CEMSearcher, LSRSConfig, LSRSSearcher
@@ -544,10 +545,14 @@ def _gym_pool(search: _PopulationSearch) -> tuple[list[_CastSubEnv], _PolicyHead
 # --------------------------------------------------------------------------------- the shared driver
 
 
-class _PopulationSearch(ABC):
-    """What :class:`CEM` and :class:`LSRS` share: rollouts on the env, the train loop, logging, checkpoints."""
+class _PopulationSearch:
+    """What :class:`CEM` and :class:`LSRS` share: the constructor's body (:meth:`_init_search`), the
+    searcher and its solution, rollouts on the env, the train loop, logging, checkpoints."""
 
     _algo_name = "population search"
+    #: the core config of the method's hyperparameters (``LSRSConfig``, ``CEMConfig``) and its ask/tell searcher
+    _config_class: ClassVar[type]
+    _searcher_class: ClassVar[type]
 
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, seed: int, observation_key: NestedKey,
                  max_episode_steps: int | None, zero_policy: bool, logger, log_interval: int, progress_bar: bool,
@@ -592,16 +597,26 @@ class _PopulationSearch(ABC):
         self._warned_crn = False
         self._policy.write(self.solution)
 
-    # -- subclass hooks
+    def _init_search(self, arguments: dict[str, Any]) -> None:
+        """The constructor of :class:`LSRS` and :class:`CEM`, from the arguments of their ``__init__``
+        (its ``locals()``): the method's hyperparameters make :attr:`config` (core's
+        :attr:`_config_class`, which checks them), the TorchRL side's go to :meth:`__init__`."""
+        fields = {f.name for f in dataclasses.fields(self._config_class)}
+        self.config = self._config_class(**{name: value for name, value in arguments.items() if name in fields})
+        _PopulationSearch.__init__(
+            self, arguments["policy"], arguments["env"], zero_policy=self.config.zero_policy,
+            **{name: arguments[name] for name in ("seed", "observation_key", "max_episode_steps", "logger",
+                                                  "log_interval", "progress_bar", "task")})
 
-    @abstractmethod
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
-        """The core searcher (``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
+        """The core searcher (:attr:`_searcher_class`: ``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
+        return self._searcher_class(theta, obs_dim, self.config, seed=seed)
 
     @property
-    @abstractmethod
     def solution(self) -> np.ndarray:
-        """The current solution as a flat vector: LSRS's theta, CEM's mean."""
+        """The current solution as a flat vector (core's :func:`~pg_ext.core.population.solution_of`):
+        LSRS's theta, CEM's mean."""
+        return solution_of(self.searcher)
 
     # -- rollouts
 
@@ -854,6 +869,9 @@ class LSRS(_PopulationSearch):
     ``normalize_observations=False`` and ``zero_policy=False``.)
     """ + _COMMON_DOC
 
+    _config_class = LSRSConfig
+    _searcher_class = LSRSSearcher
+
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *,
                  # the method's hyperparameters: their defaults are core's LSRSConfig's (shared with pg_ext.sb3.LSRS)
                  n_directions: int = LSRSConfig.n_directions, noise_std: float = LSRSConfig.noise_std,
@@ -867,23 +885,7 @@ class LSRS(_PopulationSearch):
                  # TorchRL's side
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
                  logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None):
-        self.config = LSRSConfig(n_directions=n_directions, noise_std=noise_std, step_size=step_size, n_top=n_top,
-                                 antithetic=antithetic, directions=directions, update=update,
-                                 scale_by_return_std=scale_by_return_std,
-                                 normalize_observations=normalize_observations,
-                                 common_random_numbers=common_random_numbers,
-                                 episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset,
-                                 zero_policy=zero_policy)
-        super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
-                         zero_policy=self.config.zero_policy, logger=logger, log_interval=log_interval,
-                         progress_bar=progress_bar, task=task)
-
-    def _make_searcher(self, theta, obs_dim, seed):
-        return LSRSSearcher(theta, obs_dim, self.config, seed=seed)
-
-    @property
-    def solution(self) -> np.ndarray:
-        return self.searcher.theta
+        self._init_search(locals())
 
 
 class CEM(_PopulationSearch):
@@ -913,6 +915,9 @@ class CEM(_PopulationSearch):
     and ``zero_policy=False``.)
     """ + _COMMON_DOC
 
+    _config_class = CEMConfig
+    _searcher_class = CEMSearcher
+
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *,
                  # the method's hyperparameters: their defaults are core's CEMConfig's (shared with pg_ext.sb3.CEM)
                  population_size: int = CEMConfig.population_size, init_std: float = CEMConfig.init_std,
@@ -926,20 +931,4 @@ class CEM(_PopulationSearch):
                  # TorchRL's side
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
                  logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None):
-        self.config = CEMConfig(population_size=population_size, init_std=init_std, elite=elite,
-                                extra_noise=extra_noise, extra_noise_decay=extra_noise_decay,
-                                extra_noise_schedule=extra_noise_schedule,
-                                normalize_observations=normalize_observations,
-                                common_random_numbers=common_random_numbers,
-                                episodes_per_candidate=episodes_per_candidate, reward_offset=reward_offset,
-                                zero_policy=zero_policy)
-        super().__init__(policy, env, seed=seed, observation_key=observation_key, max_episode_steps=max_episode_steps,
-                         zero_policy=self.config.zero_policy, logger=logger, log_interval=log_interval,
-                         progress_bar=progress_bar, task=task)
-
-    def _make_searcher(self, theta, obs_dim, seed):
-        return CEMSearcher(theta, obs_dim, self.config, seed=seed)
-
-    @property
-    def solution(self) -> np.ndarray:
-        return self.searcher.mean
+        self._init_search(locals())
