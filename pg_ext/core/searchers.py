@@ -16,17 +16,9 @@ import numpy as np
 
 from .normalization import RunningObservationStats
 from .population import Candidate, Normalizer, Population, PopulationResult
-from .search import (
-    SharedNoise,
-    antithetic_least_squares_gradient,
-    ars_update_direction,
-    cem_elite_update,
-    cem_improvement_update,
-    central_difference_gradient,
-    extra_noise_schedule,
-    least_squares_gradient,
-    paired_env_seeds,
-)
+from .search import (SharedNoise, antithetic_least_squares_gradient, ars_update_direction, cem_elite_update,
+                     cem_improvement_update, central_difference_gradient, extra_noise_schedule, least_squares_gradient,
+                     paired_env_seeds)
 from .validation import check_bool, check_choice, check_float, check_int
 
 _SEED_LIMIT = 2**31 - 1

@@ -20,25 +20,9 @@ from pg_ext.core.returns import discounted_return
 from pg_ext.core.score import TrajectoryBatch, policy_gradient, policy_parameters
 from pg_ext.core.validation import validate_pg_hyperparameters
 
-from ._common import (
-    _ActorLogProb,
-    _as_trajectories,
-    _ChapterLoss,
-    _check_batch,
-    _check_probabilistic_actor,
-    _entropy_bonus,
-    _Entry,
-    _Features,
-    _flag,
-    _float_dtype,
-    _key_str,
-    _next,
-    _no_distribution_validation,
-    _scalar_per_step,
-    _step_entries,
-    _unique,
-    _ValueFunction,
-)
+from ._common import (_ActorLogProb, _as_trajectories, _ChapterLoss, _check_batch, _check_probabilistic_actor,
+                      _entropy_bonus, _Entry, _Features, _flag, _float_dtype, _key_str, _next,
+                      _no_distribution_validation, _scalar_per_step, _step_entries, _unique, _ValueFunction)
 
 __all__ = ["PGLoss"]
 

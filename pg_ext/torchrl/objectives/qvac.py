@@ -26,26 +26,9 @@ from pg_ext.core.critics import (
 )
 from pg_ext.core.validation import validate_qvac_hyperparameters
 
-from ._common import (
-    _as_trajectories,
-    _ChapterLoss,
-    _check_batch,
-    _check_probabilistic_actor,
-    _entropy_bonus,
-    _Entry,
-    _Features,
-    _flag,
-    _float_dtype,
-    _is_discrete_actor,
-    _key_str,
-    _next,
-    _QFunction,
-    _scalar_per_step,
-    _step_entries,
-    _sum_to,
-    _unique,
-    _ValueFunction,
-)
+from ._common import (_as_trajectories, _ChapterLoss, _check_batch, _check_probabilistic_actor, _entropy_bonus, _Entry,
+                      _Features, _flag, _float_dtype, _is_discrete_actor, _key_str, _next, _QFunction, _scalar_per_step,
+                      _step_entries, _sum_to, _unique, _ValueFunction)
 
 __all__ = ["QVACLoss"]
 
