@@ -2,7 +2,8 @@
 
 - :class:`CEM` -- the cross-entropy method, (8.7) (``cem.py``)
 - :class:`LSRS` -- least-squares random search, (8.6), with ARS's refinements (``lsrs.py``)
-- :class:`PG` -- REINFORCE with a baseline, (8.8)-(8.11) (``pg.py``)
+- :class:`PG` -- REINFORCE with a baseline, (8.8)-(8.11) (``pg.py``; the whole-episode base it
+  shares with QVAC is in ``episodic.py``)
 - :class:`QVAC` -- actor-critic with fitted Q and V critics, advantage q - v, (8.13)-(8.18) (``qvac.py``)
 - :class:`LinearPolicy`, :class:`MlpPolicy` -- the deterministic policies of CEM and LSRS
   (``policies.py``); :class:`LinearActorPolicy`, :class:`MlpActorPolicy` -- the stochastic

@@ -15,7 +15,7 @@ from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, 
 from pg_ext.core.validation import validate_qvac_hyperparameters
 
 from .ac_policies import ActorPolicy
-from .pg import EpisodicOnPolicyAlgorithm
+from .episodic import EpisodicOnPolicyAlgorithm
 
 __all__ = ["QVAC"]
 
@@ -29,7 +29,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
     Each update follows the chapter's actor-critic loop:
 
     1. sample with the current policy u_theta: whole episodes (``rollout="episodes"``, see
-       :mod:`pg_ext.sb3.pg`; ``n_steps`` per env, the episodes in progress run to their
+       :mod:`pg_ext.sb3.episodic`; ``n_steps`` per env, the episodes in progress run to their
        end, the env is reset for each update) or exactly ``n_steps`` per env carrying on
        from the last update (``rollout="steps"``, as A2C does: many more updates per env
        step, the critics' targets bootstrap at the cut);
