@@ -11,7 +11,7 @@ Gradient Algorithms?") for the chapter's estimators, at equal cost in env steps:
 >>> print(format_quality_table(q))  # doctest: +SKIP
 
 ``python -m benchmarks.gradients`` runs it on ``lqr/dean`` and on a MuJoCo task at a
-checkpoint of ARS (:func:`ars_checkpoint`). See :mod:`pg_ext.diagnostics.gradients` for the
+checkpoint of ARS (:func:`ars_checkpoint`). See :mod:`pg_ext.diagnostics.estimators` for the
 methods, the target and the common random numbers, and :mod:`pg_ext.diagnostics.rollouts`
 for the simulators.
 """
