@@ -2,7 +2,7 @@
 
 Modeled on TorchRL's own loss tests (``test/objectives``): one class per loss with
 ``_create_mock_*`` builders and a sequential mock batch ``(batch, T)``; the checks live in one
-place (``pg_ext.torchrl.objectives._check_batch``) and both classes run the same cases.
+place (``pg_ext.torchrl.objectives._common._check_batch``) and both classes run the same cases.
 """
 
 from __future__ import annotations

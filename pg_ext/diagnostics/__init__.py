@@ -16,55 +16,16 @@ methods, the target and the common random numbers, and :mod:`pg_ext.diagnostics.
 for the simulators.
 """
 
+from . import gradients
 from .checkpoints import ars_checkpoint
-from .gradients import (
-    METHODS,
-    SCORE_METHODS,
-    SEARCH_METHODS,
-    UNBIASED_METHODS,
-    GradientQuality,
-    GradientSetting,
-    QualityRow,
-    TrueGradient,
-    cosine_similarity,
-    cosine_to,
-    estimate_gradients,
-    estimate_gradients_paired,
-    format_quality_table,
-    gradient_quality,
-    gradient_setting,
-    min_samples,
-    pairwise_cosine,
-    plot_gradient_quality,
-    quality_row,
-    true_gradient,
-)
+from .gradients import *  # noqa: F403 - the gradient-quality API, listed once in gradients.__all__
 from .rollouts import GymSimulator, LQRSimulator, exact_lqr_values, time_to_go_features
 
-__all__ = [
-    "METHODS",
-    "SCORE_METHODS",
-    "SEARCH_METHODS",
-    "UNBIASED_METHODS",
-    "GradientQuality",
-    "GradientSetting",
+__all__ = [  # gradients.__all__ plus what this package adds
+    *gradients.__all__,
     "GymSimulator",
     "LQRSimulator",
-    "QualityRow",
-    "TrueGradient",
     "ars_checkpoint",
-    "cosine_similarity",
-    "cosine_to",
-    "estimate_gradients",
-    "estimate_gradients_paired",
     "exact_lqr_values",
-    "format_quality_table",
-    "gradient_quality",
-    "gradient_setting",
-    "min_samples",
-    "pairwise_cosine",
-    "plot_gradient_quality",
-    "quality_row",
     "time_to_go_features",
-    "true_gradient",
 ]
