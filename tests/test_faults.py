@@ -323,3 +323,26 @@ def test_vec_env_and_torchrl_statistics_far_from_the_origin(offset):
     out = search.evaluate(Population(np.zeros(2), 0.1, 0, [Candidate()] * 2), np.arange(2).reshape(2, 1))
     assert np.all(out.obs_stats.std > 5e-4)
     np.testing.assert_allclose(out.obs_stats.var, np.full(2, 1e-6), rtol=0.5)
+
+
+def test_a_reward_beyond_float32s_range_counts_as_diverged_as_it_would_in_a_float32_env():
+    """A float64 env's -1e39 is -inf once TorchRL's DoubleToFloat casts it: both faces call it diverged."""
+
+    class Huge(CountdownEnv):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = super().step(action)
+            return obs, (-1e39 if self.t == 2 and float(np.asarray(action).ravel()[0]) > 0 else reward), \
+                terminated, truncated, info
+
+    class Explicit(Population):
+        def is_unperturbed(self, i):
+            return False
+
+        def parameters(self, which=None):
+            pts = np.array([[0.0, 0.0], [1.0, 0.0]])  # candidate 1 acts u > 0
+            return pts if which is None else pts[list(which)]
+
+    result = InProcessEvaluator([Huge(5)], LinearPolicyHead(2, 1), "huge").evaluate(
+        Explicit(np.zeros(2), 1.0, 0, [Candidate()] * 2), 1, np.array([[3], [3]]))
+    assert result.diverged.tolist() == [False, True]
+    assert "huge: reward -1e+39 beyond float32's range at step 1 of candidate 1 (seed 3)" in result.divergence[1]

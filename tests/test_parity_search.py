@@ -90,10 +90,12 @@ def _sb3_run(method: str, task: str, arch, kw: dict, seed: int):
     initial = model.policy.get_flat_parameters()
     callback = _SolutionAfterEachIteration()
     episodes = model.episodes_per_candidate
+    # a budget of ITERATIONS populations of whole episodes; diverged candidates end early, so it may buy more
     model.learn(ITERATIONS * _population(method, kw) * episodes * HORIZON[task], callback=callback)
-    assert model.searcher.iteration == ITERATIONS
+    assert model.searcher.iteration >= ITERATIONS
     solution = model.searcher.theta if method == "LSRS" else model.searcher.mean
-    return initial, [*callback.solutions[1:], np.array(solution)], callback.solutions[0]
+    after_each = [*callback.solutions[1:], np.array(solution)]
+    return initial, after_each[:ITERATIONS], callback.solutions[0]
 
 
 def _torchrl_module(task: str, arch) -> nn.Module:
@@ -132,15 +134,7 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.mark.parametrize("arch", [None, MLP_ARCH], ids=["linear", "mlp"])
 @pytest.mark.parametrize("task", ["lqr/dean", "classic/Pendulum-v1"])
 @pytest.mark.parametrize("method", ["LSRS", "CEM"])
-def test_sb3_and_torchrl_give_the_same_parameters_after_every_iteration(method, task, arch, settings, request):
-    if (method, task, arch, settings) == ("CEM", "lqr/dean", None, "defaults"):
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "not a defaults drift but the envs' dtypes: CEM's default init_std=0.5 makes half of the first "
-            "population's linear gains unstable on lqr/dean (states ~1e29, rewards ~-1e58 by step 100); the "
-            "TorchRL env is float32 (GymWrapper/DoubleToFloat), so those rewards overflow to -inf and the "
-            "candidates count as diverged, their states kept out of the statistics, while SB3's float64 "
-            "rollout keeps them finite and in the statistics: iteration 1 agrees exactly, the observation "
-            "normalisation of iteration 2 differs (relative 0.46 after it)")))
+def test_sb3_and_torchrl_give_the_same_parameters_after_every_iteration(method, task, arch, settings):
     kw = {} if settings == "defaults" else dict(EXPLICIT[method])
     seed = 3
     initial, sb3, sb3_start = _sb3_run(method, task, arch, kw, seed)

@@ -33,6 +33,7 @@ import numpy as np
 
 from .heads import LinearPolicyHead, TorchPolicyHead
 from .jobs import (
+    FLOAT32_MAX,
     EpisodeAccumulator,
     EvaluationError,
     Job,
@@ -41,7 +42,9 @@ from .jobs import (
     Population,
     PopulationResult,
     assemble,
+    describe_reward,
     make_jobs,
+    representable,
 )
 
 # ------------------------------------------------------------------------------------
@@ -119,7 +122,7 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
         # slices, not fancy indexing, while the whole pool is busy (the usual case)
         rows = slice(None) if len(live) == n else live
         obs = obs_buf[rows]
-        finite = np.isfinite(obs).all(axis=1)
+        finite = representable(obs).all(axis=1)
         if not finite.all():  # the last step blew these candidates up: end their episodes
             live = [i for k, i in enumerate(live) if finite[k] or finish(i, "non-finite observation")]
             continue
@@ -136,8 +139,8 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
                 raise EvaluationError(
                     f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
                 ) from err
-            if not math.isfinite(reward):
-                acc.diverge(i, f"non-finite reward {reward}", took_step=True)  # the step was taken: it counts
+            if not -FLOAT32_MAX <= reward <= FLOAT32_MAX:  # NaN, inf, or inf in float32
+                acc.diverge(i, describe_reward(float(reward)), took_step=True)  # the step was taken: it counts
                 if finish(i):
                     still_live.append(i)
                 continue

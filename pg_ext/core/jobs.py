@@ -28,6 +28,23 @@ import numpy as np
 from .normalization import RunningObservationStats, merge_moments
 from .search import SharedNoise
 
+# A state or reward beyond float32's range counts as non-finite whatever the env's dtype:
+# TorchRL envs usually hand out float32 (DoubleToFloat), where such a value is inf, so a
+# float64 rollout (SB3, gymnasium) and a float32 one agree on which candidates diverged.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def representable(values: np.ndarray) -> np.ndarray:
+    """Elementwise: finite and within float32's range (NaN and inf are not)."""
+    return np.abs(values) <= FLOAT32_MAX
+
+
+def describe_reward(reward: float) -> str:
+    """What is wrong with a reward :func:`representable` refused, for a divergence message."""
+    if math.isfinite(reward):
+        return f"reward {reward} beyond float32's range"
+    return f"non-finite reward {reward}"
+
 # ------------------------------------------------------------------------------------
 # Candidates and jobs
 # ------------------------------------------------------------------------------------
@@ -305,17 +322,17 @@ class EpisodeAccumulator:
         """Slot i begins ``job`` at ``first_obs`` (flat float64); raises when it is not finite."""
         self.jobs[i] = job
         self.returns[i], self.lengths[i], self.diverged[i] = 0.0, 0, None
-        if not np.isfinite(first_obs).all():  # no policy acted yet: the env's own fault
+        if not representable(first_obs).all():  # no policy acted yet: the env's own fault
             raise EvaluationError(f"{self.task}: non-finite observation {self.where_reset(i)}")
         self.moments.restart(i, first_obs)
 
     def step(self, i: int, reward) -> bool:
         """Slot i took a step with ``reward``; False (and diverged, the step counted) when it is not finite."""
-        if math.isfinite(reward):
+        if -FLOAT32_MAX <= reward <= FLOAT32_MAX:  # False for NaN too
             self.returns[i] += float(reward)
             self.lengths[i] += 1
             return True
-        self.diverge(i, f"non-finite reward {reward}", took_step=True)
+        self.diverge(i, describe_reward(float(reward)), took_step=True)
         return False
 
     def diverge(self, i: int, what: str, took_step: bool = False) -> None:
@@ -344,7 +361,7 @@ class EpisodeAccumulator:
         for i, job in enumerate(jobs):
             self.jobs[i] = job
             self.returns[i], self.lengths[i], self.diverged[i] = 0.0, 0, None
-        finite = np.isfinite(first_obs[:k]).all(axis=1)
+        finite = representable(first_obs[:k]).all(axis=1)
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])
             raise EvaluationError(f"{self.task}: non-finite observation {self.where_reset(i)}")

@@ -58,6 +58,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
+from pg_ext.core.jobs import representable
 from pg_ext.core.population import (
     EpisodeAccumulator,
     EvaluationError,
@@ -176,13 +177,13 @@ class VecEnvEvaluator:
             start(i, x[i])
         busy = [i for i in range(n) if job_of[i] is not None]
         while busy or pending:
-            finite = np.isfinite(x).all(axis=1)
+            finite = representable(x).all(axis=1)
             for i in busy:
                 if not finite[i]:  # the last step blew this candidate up
                     finish(i, "non-finite observation")
             busy = [i for i in busy if finite[i]]
             if not finite.all():  # diverged or idle sub-envs: any finite input will do, their steps are not used
-                x = np.where(np.isfinite(x), x, 0.0)
+                x = np.where(representable(x), x, 0.0)
             if busy:
                 rows = slice(None) if len(busy) == n else busy
                 acc.add_states(rows, x[rows])

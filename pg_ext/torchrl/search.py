@@ -69,6 +69,7 @@ from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.libs.gym import GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from pg_ext.core.jobs import FLOAT32_MAX, describe_reward
 from pg_ext.core.population import (
     EpisodeAccumulator,
     JobResult,
@@ -645,7 +646,7 @@ class _PopulationSearch:
         while True:
             obs = td.get(key)
             x = obs.reshape(B, -1).double()
-            finite = torch.isfinite(x).all(-1)
+            finite = (x.abs() <= FLOAT32_MAX).all(-1)  # core's representable(): NaN, inf, beyond float32
             if step == 0:
                 acc.start_rows(jobs, x.numpy())
             elif bool((alive & ~finite).any()):  # the last step blew these candidates up
@@ -668,10 +669,10 @@ class _PopulationSearch:
             td, td_next = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             r = nxt.get(self.env.reward_key).reshape(B, -1).sum(-1).double()
-            bad = alive & ~torch.isfinite(r)
+            bad = alive & ~(r.abs() <= FLOAT32_MAX)
             r_np = r.numpy()
             if bool(bad.any()):  # the step was taken: it counts
-                acc.diverge_rows(bad.numpy(), lambda i, r_np=r_np: f"non-finite reward {float(r_np[i])}", took_step=True)
+                acc.diverge_rows(bad.numpy(), lambda i, r_np=r_np: describe_reward(float(r_np[i])), took_step=True)
                 alive.masked_fill_(bad, False)
             acc.add_rewards(r_np, alive.numpy())
             done = nxt.get(self._done_key).reshape(B, -1).any(-1)
