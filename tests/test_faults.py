@@ -346,3 +346,26 @@ def test_a_reward_beyond_float32s_range_counts_as_diverged_as_it_would_in_a_floa
         Explicit(np.zeros(2), 1.0, 0, [Candidate()] * 2), 1, np.array([[3], [3]]))
     assert result.diverged.tolist() == [False, True]
     assert "huge: reward -1e+39 beyond float32's range at step 1 of candidate 1 (seed 3)" in result.divergence[1]
+
+
+def test_an_interrupted_evaluation_leaves_no_stale_answer_for_the_next_population():
+    """Ctrl-C while waiting on worker 0: its unread answer must not be taken for the next population's."""
+    from pg_ext.envs import make_gym_env
+
+    head = make_linear_head(make_gym_env("lqr/dean").observation_space, make_gym_env("lqr/dean").action_space)
+    first = Population(np.zeros(9), 0.1, 0, [Candidate(i, s) for i in range(2) for s in (1.0, -1.0)])
+    second = Population(np.full(9, 0.05), 0.1, 7, [Candidate(i, s) for i in range(2) for s in (1.0, -1.0)])
+    seeds = np.arange(4).reshape(4, 1)
+    reference = InProcessEvaluator([make_gym_env("lqr/dean") for _ in range(2)], head).evaluate(second, 1, seeds)
+    with ProcessPoolEvaluator("lqr/dean", head, n_workers=2, envs_per_worker=1) as pool:
+        receive = pool._receive
+
+        def interrupted(*args, **kwargs):
+            pool._receive = receive
+            raise KeyboardInterrupt
+
+        pool._receive = interrupted
+        with pytest.raises(KeyboardInterrupt):
+            pool.evaluate(first, 1, seeds)
+        got = pool.evaluate(second, 1, seeds)
+    np.testing.assert_allclose(got.returns, reference.returns, rtol=1e-6)

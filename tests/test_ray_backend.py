@@ -7,7 +7,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from helpers_envs import check_a_dead_worker_is_named_and_a_retry_recovers  # noqa: E402
+from helpers_envs import DieOnceFactory, check_a_dead_worker_is_named_and_a_retry_recovers  # noqa: E402
 
 from pg_ext.core.population import (  # noqa: E402
     Candidate,
@@ -64,3 +64,12 @@ def test_a_stuck_actor_times_out_naming_it_its_candidates_and_seeds(local_ray):
                                                   r"\(stuck env\?\); it was killed; candidates \[0, 1\] with env "
                                                   r"seeds \[5, 6\]"):
             evaluator.evaluate(pop, 1, np.array([[5], [6]]))
+
+
+def test_a_dead_actor_is_replaced_even_without_retry(local_ray, tmp_path):
+    pop = Population(np.zeros(2), 0.1, 0, [Candidate()] * 2)
+    with RayEvaluator(DieOnceFactory(str(tmp_path / "died-once")), LinearPolicyHead(2, 1), n_workers=1,
+                      envs_per_worker=1, task="flaky") as evaluator:
+        with pytest.raises(EvaluationError, match="flaky: Ray actor 0 died"):
+            evaluator.evaluate(pop, 1, np.arange(2).reshape(2, 1))
+        assert (evaluator.evaluate(pop, 1, np.arange(2).reshape(2, 1)).lengths == 5).all()  # a fresh actor

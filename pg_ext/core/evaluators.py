@@ -99,8 +99,7 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
 
     def start(i: int) -> bool:
         """Give env i the next job; False when none is left."""
-        if not pending:
-            acc.jobs[i] = None
+        if not pending:  # the slot stays free (finish() freed it)
             return False
         job = pending.pop()
         try:
@@ -139,8 +138,9 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
                 raise EvaluationError(
                     f"{task}: step {steps[i]} failed for candidate {job.candidate} (seed {job.seed}): {err!r}"
                 ) from err
+            reward = float(reward)  # summed in float64 as the other loops do (a float32 reward would stay float32)
             if not -FLOAT32_MAX <= reward <= FLOAT32_MAX:  # NaN, inf, or inf in float32
-                acc.diverge(i, describe_reward(float(reward)), took_step=True)  # the step was taken: it counts
+                acc.diverge(i, describe_reward(reward), took_step=True)  # the step was taken: it counts
                 if finish(i):
                     still_live.append(i)
                 continue
@@ -528,9 +528,11 @@ class ProcessPoolEvaluator:
                 w = pending[0]
                 results.extend(self._receive(w, items[w], began + self.time_limit()))
                 pending.pop(0)
-        except BaseException:
-            # the others' answers to this population must not be read as the next one's
-            for w in pending[1:]:
+        except BaseException as err:
+            # no answer to this population may be read as the next one's: _receive replaced the worker
+            # it raised for (an EvaluationError); after anything else (Ctrl-C) that one is unread too
+            stale = pending[1:] if isinstance(err, EvaluationError) else pending
+            for w in stale:
                 with contextlib.suppress(Exception):  # a worker that cannot restart reports itself next time
                     self._replace(w)
             raise
@@ -565,7 +567,7 @@ class ProcessPoolEvaluator:
         if self.retry and not retried:
             self._send(w, item)
             return self._receive(w, item, time.monotonic() + self.time_limit(), retried=True)
-        raise describe_failure(self.task, item, payload)
+        raise describe_failure(self.task, item, payload + ("; the retry failed too" if retried else ""))
 
     def close(self) -> None:
         for _, conn in self._workers:

@@ -105,8 +105,17 @@ class RayEvaluator:
             if item.jobs:
                 futures[w] = self._actors[w].evaluate.remote(item)
         results: list[JobResult] = []
-        for w, future in futures.items():
-            results.extend(self._collect(ray, w, items[w], future, began + self.time_limit()))
+        pending = list(futures)
+        try:
+            while pending:
+                w = pending[0]
+                results.extend(self._collect(ray, w, items[w], futures[w], began + self.time_limit()))
+                pending.pop(0)
+        except BaseException as err:
+            # the other actors would go on with this population, and the next one would queue behind it
+            for w in pending[1:] if isinstance(err, EvaluationError) else pending:
+                self._replace(ray, w)
+            raise
         self._limit.record(time.monotonic() - began)
         return assemble(results, n_cand, episodes, population_obs_dim(self.head, results), population)
 
@@ -114,27 +123,36 @@ class RayEvaluator:
         """Seconds each actor gets for its share of the next population (see ``timeout``)."""
         return self._limit.seconds()
 
+    def _replace(self, ray, w: int) -> None:
+        """Kill actor w (whatever it is doing) and start a fresh one in its place."""
+        ray.kill(self._actors[w], no_restart=True)
+        self._actors[w] = self._spawn()
+
     def _collect(self, ray, w: int, item: WorkItem, future, deadline: float) -> list[JobResult]:
+        """Actor w's results. A stuck, dead or failed actor is replaced, so a later population finds a
+        working one; with ``retry`` its jobs run once more; then an error names it, its candidates, seeds."""
+        failures = (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError, ray.exceptions.RayTaskError)
         try:
             return ray.get(future, timeout=max(0.0, deadline - time.monotonic()))
-        except ray.exceptions.GetTimeoutError:
-            reason = f"Ray actor {w} sent nothing within its time limit of {self.time_limit():.0f} s (stuck env?)"
-            ray.kill(self._actors[w], no_restart=True)
-            self._actors[w] = self._spawn()
-            raise describe_failure(self.task, item, reason + "; it was killed") from None
-        except ray.exceptions.RayActorError as err:
-            detail = str(err).strip().splitlines()
-            reason = f"Ray actor {w} died ({type(err).__name__}: {detail[0] if detail else ''})"
-        except ray.exceptions.RayTaskError as err:
-            reason = f"{type(err.cause).__name__ if err.cause else 'error'}: {err.cause or err}"
+        except failures as err:
+            reason = self._reason(ray, w, err)
+        self._replace(ray, w)
         if self.retry:
-            ray.kill(self._actors[w], no_restart=True)
-            self._actors[w] = self._spawn()
             try:
-                return ray.get(self._actors[w].evaluate.remote(item))
-            except (ray.exceptions.RayActorError, ray.exceptions.RayTaskError) as err:
-                reason = f"{reason}; the retry failed too ({type(err).__name__})"
+                return ray.get(self._actors[w].evaluate.remote(item), timeout=self.time_limit())
+            except failures as err:
+                reason = f"{reason}; the retry failed too ({self._reason(ray, w, err)})"
+                self._replace(ray, w)
         raise describe_failure(self.task, item, reason)
+
+    def _reason(self, ray, w: int, err: Exception) -> str:
+        """What went wrong with actor w, for the error message."""
+        if isinstance(err, ray.exceptions.GetTimeoutError):
+            return f"Ray actor {w} sent nothing within its time limit of {self.time_limit():.0f} s (stuck env?); it was killed"
+        if isinstance(err, ray.exceptions.RayActorError):
+            detail = str(err).strip().splitlines()
+            return f"Ray actor {w} died ({type(err).__name__}: {detail[0] if detail else ''})"
+        return f"{type(err.cause).__name__ if err.cause else 'error'}: {err.cause or err}"
 
     def close(self) -> None:
         ray = _require_ray()
