@@ -180,11 +180,15 @@ def _replace(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a temporary file in its folder, fsynced, renamed over it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # e.g. a full disk: leave the file as it was, and no temporary behind
+        tmp.unlink(missing_ok=True)
+        raise
     folder = os.open(path.parent, os.O_RDONLY)
     try:  # the rename itself survives a crash only once the folder is synced
         os.fsync(folder)
@@ -227,13 +231,18 @@ def lock_results(out_dir: Path) -> Iterator[None]:
         os.close(fd)
         raise ResultsInUse(f"{out_dir} is in use by another process (pid {holder}, holding {path}); "
                            "wait for it to end, or give this one another folder") from None
+    except BaseException:  # any other failure to lock: do not keep the descriptor
+        os.close(fd)
+        raise
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
     finally:
-        os.ftruncate(fd, 0)
-        os.close(fd)  # releases the flock
+        try:
+            os.ftruncate(fd, 0)
+        finally:
+            os.close(fd)  # releases the flock
 
 
 def _json_default(value):

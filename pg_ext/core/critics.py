@@ -522,8 +522,8 @@ def advantage_actor_loss(log_probs: torch.Tensor, advantages: torch.Tensor, mask
     valid = torch.ones_like(advantages, dtype=torch.bool) if mask is None else mask.to(torch.bool)
     count = (valid if ends is None else ends.to(torch.bool) & valid).to(advantages.dtype).sum().clamp(min=1)
     mean, std = advantage_moments(advantages, valid)
-    if normalize:
-        advantages = normalize_advantages(advantages, valid)
+    if normalize:  # normalize_advantages(advantages, valid), with the std just computed
+        advantages = advantages / std.clamp(min=1e-8)
     loss = -torch.where(valid, log_probs * advantages, torch.zeros_like(log_probs)).sum() / count
     return loss, mean, std
 

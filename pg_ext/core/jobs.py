@@ -306,7 +306,11 @@ class EpisodeAccumulator:
         self.moments = StateMoments(n, obs_dim)
         self.finished: list[JobResult] = []
         self.where = where if where is not None else self._at_step
-        self.where_reset = where_reset if where_reset is not None else (lambda i: "at reset " + self.where(i))
+        self.where_reset = where_reset if where_reset is not None else self._at_reset
+
+    def _at_reset(self, i: int) -> str:
+        job = self.jobs[i]
+        return f"at reset of candidate {job.candidate} (seed {job.seed})"
 
     def _at_step(self, i: int) -> str:
         job = self.jobs[i]

@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 __all__ = [
-    "Rule", "check_bool", "check_choice", "check_float", "check_int", "check_seed", "pg_rules", "qvac_rules",
+    "Rule", "check_bool", "check_choice", "check_float", "check_int", "pg_rules", "qvac_rules",
     "validate_hyperparameters", "validate_pg_hyperparameters", "validate_qvac_hyperparameters",
 ]
 
@@ -324,9 +324,3 @@ def validate_qvac_hyperparameters(owner: str, **values: Any) -> dict[str, Any]:
     if out.get("critic_steps") == 0 and out.get("actor_steps") == 0:
         raise ValueError(f"{owner}: critic_steps and actor_steps must be >= 0, not both 0; got 0, 0")
     return out
-
-
-def check_seed(name: str, value: Any, *, owner: str | None = None) -> int | None:
-    """A seed: None or an integer in [0, 2**32 - 1] (numpy's range)."""
-    return check_int(name, value, 0, 2**32 - 1, optional=True, owner=owner)
-

@@ -177,13 +177,14 @@ class VecEnvEvaluator:
             start(i, x[i])
         busy = [i for i in range(n) if job_of[i] is not None]
         while busy or pending:
-            finite = representable(x).all(axis=1)
-            for i in busy:
-                if not finite[i]:  # the last step blew this candidate up
-                    finish(i, "non-finite observation")
-            busy = [i for i in busy if finite[i]]
-            if not finite.all():  # diverged or idle sub-envs: any finite input will do, their steps are not used
-                x = np.where(representable(x), x, 0.0)
+            ok = representable(x)
+            finite = ok.all(axis=1)
+            if not finite.all():
+                for i in busy:
+                    if not finite[i]:  # the last step blew this candidate up
+                        finish(i, "non-finite observation")
+                busy = [i for i in busy if finite[i]]
+                x = np.where(ok, x, 0.0)  # diverged or idle sub-envs: any finite input will do, their steps are unused
             if busy:
                 rows = slice(None) if len(busy) == n else busy
                 acc.add_states(rows, x[rows])

@@ -69,7 +69,7 @@ from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.libs.gym import GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from pg_ext.core.jobs import FLOAT32_MAX, describe_reward
+from pg_ext.core.jobs import FLOAT32_MAX, describe_reward, representable
 from pg_ext.core.population import (
     EpisodeAccumulator,
     JobResult,
@@ -361,7 +361,7 @@ class _CastSubEnv:
         obs, reward, terminated, truncated, info = self.env.step(action.astype(self._action_dtype, copy=False))
         reward = float(reward)
         if self._round_reward is not None:
-            if -3e38 < reward < 3e38:
+            if -FLOAT32_MAX <= reward <= FLOAT32_MAX:  # cannot overflow the cast
                 reward = float(self._round_reward(reward))
             else:  # overflows to inf (or stays nan), as torch's cast does, without numpy's warning
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -384,7 +384,7 @@ class _PolicyHead:
 
     def __init__(self, policy: _BatchedPolicy, obs_key: NestedKey, obs_shape: torch.Size, obs_dtype: torch.dtype,
                  action_key: NestedKey, spec, linear: bool):
-        self.policy, self.obs_key, self.obs_shape, self.obs_dtype = policy, obs_key, obs_shape, obs_dtype
+        self.policy, self.obs_key, self.obs_shape = policy, obs_key, obs_shape
         self.action_key = action_key
         self.linear = linear
         from torchrl.data import Bounded
@@ -534,10 +534,7 @@ def _gym_pool(search: _PopulationSearch) -> tuple[list[_CastSubEnv], _PolicyHead
     reward_np = torch.empty((), dtype=env.full_reward_spec[env.reward_key].dtype).numpy().dtype
     action_np = torch.empty((), dtype=base.full_action_spec[base.action_key].dtype).numpy().dtype
     subenvs = [_CastSubEnv(e, vec.single_observation_space, obs_np, reward_np, action_np) for e in vec.envs]
-    from tensordict.nn import TensorDictModule
-
-    linear = (type(policy) is TensorDictModule and type(policy.module) is torch.nn.Linear
-              and list(policy.out_keys) == [env.action_key])
+    linear = search._policy.linear  # one nn.Linear writing the action (the constructor checked the key)
     head = _PolicyHead(search._policy, search.observation_key, obs_spec.shape[1:], obs_spec.dtype, env.action_key,
                        spec, linear)
     return subenvs, head, (min(horizons) if horizons else None)
@@ -551,6 +548,7 @@ class _PopulationSearch:
     searcher and its solution, rollouts on the env, the train loop, logging, checkpoints."""
 
     _algo_name = "population search"
+    _fast_path: ClassVar[bool] = True  # tests set False on an instance to force the generic rollout
     #: the core config of the method's hyperparameters (``LSRSConfig``, ``CEMConfig``) and its ask/tell searcher
     _config_class: ClassVar[type]
     _searcher_class: ClassVar[type]
@@ -646,7 +644,7 @@ class _PopulationSearch:
         while True:
             obs = td.get(key)
             x = obs.reshape(B, -1).double()
-            finite = (x.abs() <= FLOAT32_MAX).all(-1)  # core's representable(): NaN, inf, beyond float32
+            finite = torch.from_numpy(representable(x.numpy()).all(-1))  # NaN, inf, beyond float32
             if step == 0:
                 acc.start_rows(jobs, x.numpy())
             elif bool((alive & ~finite).any()):  # the last step blew these candidates up
@@ -669,8 +667,8 @@ class _PopulationSearch:
             td, td_next = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             r = nxt.get(self.env.reward_key).reshape(B, -1).sum(-1).double()
-            bad = alive & ~(r.abs() <= FLOAT32_MAX)
             r_np = r.numpy()
+            bad = alive & ~torch.from_numpy(representable(r_np))
             if bool(bad.any()):  # the step was taken: it counts
                 acc.diverge_rows(bad.numpy(), lambda i, r_np=r_np: describe_reward(float(r_np[i])), took_step=True)
                 alive.masked_fill_(bad, False)
@@ -697,7 +695,7 @@ class _PopulationSearch:
             warnings.warn(f"{type(self).__name__}: this batched env is seeded per chunk (set_seed), not per episode; "
                           "common random numbers are not imposed")
             self._warned_crn = True
-        fast = _gym_pool(self) if getattr(self, "_fast_path", True) else None
+        fast = _gym_pool(self) if self._fast_path else None
         if fast is not None:  # the sub-envs of a gymnasium SyncVectorEnv, stepped by the core pool (see _gym_pool)
             subenvs, head, horizon = fast
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
