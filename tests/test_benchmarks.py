@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from helpers_benchmarks import assert_main_refuses
 
 from benchmarks.algorithms import EvalSchedule, get_runner
 from benchmarks.config import hyperparameters
@@ -295,12 +296,7 @@ def test_the_report_leaves_the_readme_alone_without_records(tmp_path, capsys):
     (["--tasks", "dmc/cartpole"], "--tasks: unknown task id 'dmc/cartpole'; known task ids:"),
 ])
 def test_the_main_job_names_bad_arguments_before_running_anything(argv, message, capsys, tmp_path):
-    from benchmarks.__main__ import main
-
-    with pytest.raises(SystemExit):
-        main([*argv, "--out", str(tmp_path)])
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "runs.jsonl").exists()
+    assert_main_refuses(argv, message, tmp_path, capsys)
 
 
 @pytest.mark.parametrize("algorithm, budget", [("torchrl/PG", 1600), ("torchrl/QVAC", 1000)])

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers_benchmarks import assert_main_refuses
 
 from benchmarks import runner
 from benchmarks.algorithms import EvalSchedule
@@ -288,11 +289,6 @@ def test_the_suite_on_ray_writes_the_local_runners_records_and_resumes(tmp_path,
     (["--address", "nowhere"], "--address: address must be None"),
 ])
 def test_ray_arguments_are_checked_before_anything_runs(argv, message, tmp_path, capsys):
-    from benchmarks.__main__ import main
-
-    with pytest.raises(SystemExit):
-        main([*argv, "--out", str(tmp_path)])
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "runs.jsonl").exists()
+    assert_main_refuses(argv, message, tmp_path, capsys)
     with pytest.raises(ValueError, match=r"an address .* is for backend='ray'"):
         run_suite(_specs(), tmp_path, workers=1, address="auto")

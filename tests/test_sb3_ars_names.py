@@ -72,14 +72,47 @@ class _Solutions(BaseCallback):
         self.solutions, self.configs = [], []
 
     def _on_rollout_start(self) -> None:
-        searcher = self.model.searcher
-        self.solutions.append(np.array(searcher.theta if hasattr(searcher, "theta") else searcher.mean))
+        self.solutions.append(_solution(self.model.searcher))
 
     def _on_rollout_end(self) -> None:
         self.configs.append(self.model.searcher.config)
 
     def _on_step(self) -> bool:
         return True
+
+
+def _sb3_solutions(model, total_timesteps: int, iterations: int) -> list[np.ndarray]:
+    """``model``'s (an SB3 CEM or LSRS) solution after each of the ``iterations`` iterations of ``learn``."""
+    callback = _Solutions()
+    model.learn(total_timesteps, callback=callback)
+    assert model.searcher.iteration == iterations
+    return [*callback.solutions[1:], _solution(model.searcher)]
+
+
+def _solution(searcher) -> np.ndarray:
+    return np.array(searcher.theta if hasattr(searcher, "theta") else searcher.mean)
+
+
+def _torchrl_solutions(search_class, task: str, n_envs: int, iterations: int, config, **kw) -> list[np.ndarray]:
+    """The solution after each of ``iterations`` iterations of the TorchRL ``search_class`` (a linear policy
+    without bias on ``task``'s batched env) built with ``kw``, whose config must be ``config``."""
+    env = make_batched_env(task, n_envs)
+    policy = TensorDictModule(nn.Linear(3, 3, bias=False), in_keys=["observation"], out_keys=["action"])
+    search = search_class(policy, env, progress_bar=False, **kw)
+    assert search.config == config
+    solutions = []
+    for _ in range(iterations):
+        search.iteration()
+        solutions.append(np.array(search.solution))
+    env.close()
+    return solutions
+
+
+def _assert_same_solutions(sb3: list[np.ndarray], torchrl: list[np.ndarray]) -> None:
+    """SB3's float64 numpy head and TorchRL's float32 torch policy: equal to float32 precision."""
+    assert len(sb3) == len(torchrl)
+    for a, b in zip(sb3, torchrl):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
 
 
 # ------------------------------------------------------------------------------------
@@ -108,23 +141,10 @@ def test_ars_names_on_sb3_give_the_parameters_of_our_names_on_torchrl():
     task, horizon, iterations = "lqr/dean", 100, 3
     kw = dict(n_delta=4, n_top=2, learning_rate=0.02, delta_std=0.05, alive_bonus_offset=0.5, n_eval_episodes=2)
     model = LSRS("LinearPolicy", task, seed=3, **kw)
-    callback = _Solutions()
-    model.learn(iterations * 8 * 2 * horizon, callback=callback)
-    assert model.searcher.iteration == iterations
-    sb3 = [*callback.solutions[1:], model.searcher.theta]
-
-    env = make_batched_env(task, 8)
-    policy = TensorDictModule(nn.Linear(3, 3, bias=False), in_keys=["observation"], out_keys=["action"])
-    search = TorchRLLSRS(policy, env, seed=3, progress_bar=False, n_directions=4, n_top=2, step_size=0.02,
-                         noise_std=0.05, reward_offset=0.5, episodes_per_candidate=2)
-    assert search.config == model.searcher.config
-    torchrl = []
-    for _ in range(iterations):
-        search.iteration()
-        torchrl.append(np.array(search.solution))
-    env.close()
-    for a, b in zip(sb3, torchrl):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    sb3 = _sb3_solutions(model, iterations * 8 * 2 * horizon, iterations)
+    torchrl = _torchrl_solutions(TorchRLLSRS, task, 8, iterations, model.searcher.config, seed=3, n_directions=4,
+                                 n_top=2, step_size=0.02, noise_std=0.05, reward_offset=0.5, episodes_per_candidate=2)
+    _assert_same_solutions(sb3, torchrl)
     assert np.linalg.norm(sb3[-1]) > 0
 
 
@@ -336,22 +356,10 @@ def test_sb3_and_torchrl_cem_give_the_same_smoothed_means():
     task, horizon, iterations, n = "lqr/dean", 100, 3, 8
     kw = dict(population_size=n, elite=0.5, init_std=0.1, learning_rate=0.3)
     model = CEM("LinearPolicy", task, seed=2, **kw)
-    callback = _Solutions()
-    model.learn(iterations * n * horizon, callback=callback)
-    assert model.searcher.iteration == iterations
-    sb3 = [*callback.solutions[1:], model.searcher.mean]
-
-    env = make_batched_env(task, n)
-    policy = TensorDictModule(nn.Linear(3, 3, bias=False), in_keys=["observation"], out_keys=["action"])
-    search = TorchRLCEM(policy, env, seed=2, progress_bar=False, **kw)
-    assert search.config == model.searcher.config and search.config.learning_rate == 0.3
-    torchrl = []
-    for _ in range(iterations):
-        search.iteration()
-        torchrl.append(np.array(search.solution))
-    env.close()
-    for a, b in zip(sb3, torchrl):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    assert model.searcher.config.learning_rate == 0.3
+    sb3 = _sb3_solutions(model, iterations * n * horizon, iterations)
+    torchrl = _torchrl_solutions(TorchRLCEM, task, n, iterations, model.searcher.config, seed=2, **kw)
+    _assert_same_solutions(sb3, torchrl)
     unsmoothed = CEM("LinearPolicy", task, seed=2, **{**kw, "learning_rate": 1.0})
     unsmoothed.learn(n * horizon)
     assert not np.allclose(unsmoothed.searcher.mean, sb3[0])  # the smoothing changed the step
