@@ -27,6 +27,7 @@ from pg_ext.core.population import EvaluationError, InProcessEvaluator, make_lin
 from pg_ext.core.ray_backend import RayEvaluator  # noqa: E402
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher  # noqa: E402
 from pg_ext.envs import make_gym_env  # noqa: E402
+from helpers_processes import gone  # noqa: E402
 
 TESTS_DIR = str(Path(__file__).resolve().parent)
 TASK = "classic/Pendulum-v1"
@@ -217,18 +218,7 @@ def test_a_driver_that_exits_without_close_leaves_no_actor(cluster):
     assert out.returncode == 0, out.stderr[-2000:]
     pids = [int(p) for p in out.stdout.split()]
     assert len(pids) == 2
-    end = time.monotonic() + 20
-    while time.monotonic() < end and any(_alive(p) for p in pids):
-        time.sleep(0.2)
-    assert not any(_alive(p) for p in pids)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
+    assert gone(pids)
 
 
 def test_the_benchmark_suite_runs_on_the_cluster(cluster, tmp_path, capsys):
