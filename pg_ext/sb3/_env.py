@@ -67,6 +67,16 @@ def check_options(owner: str, **values: Any) -> dict[str, Any]:
     return validate_hyperparameters(owner, _OPTIONS, values)
 
 
+# the arguments of every pg_ext algorithm's constructor that SB3's BaseAlgorithm.__init__ takes as they are given
+BASE_ALGORITHM_ARGUMENTS = ("policy_kwargs", "stats_window_size", "tensorboard_log", "verbose", "seed", "device")
+
+
+def base_algorithm_arguments(arguments: Mapping[str, Any]) -> dict[str, Any]:
+    """The entries of a pg_ext constructor's ``arguments`` (its ``locals()``) that go to SB3's
+    ``BaseAlgorithm.__init__`` unchanged (:data:`BASE_ALGORITHM_ARGUMENTS`)."""
+    return {name: arguments[name] for name in BASE_ALGORITHM_ARGUMENTS}
+
+
 def check_spaces(owner: str, observation_space: spaces.Space, action_space: spaces.Space,
                  refused_observations: Mapping[type[spaces.Space], str] | None = None,
                  refused_actions: Mapping[type[spaces.Space], str] | None = None) -> None:

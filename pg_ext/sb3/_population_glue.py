@@ -44,7 +44,6 @@ from abc import abstractmethod
 from typing import Any, ClassVar, TypeVar
 from collections.abc import Callable
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -79,21 +78,18 @@ from pg_ext.core.population import (
     solution_of,
 )
 
-from ._env import TaskIdsAndSavedBy, algorithm_name, attach_env, check_options
+from ._env import TaskIdsAndSavedBy, algorithm_name, attach_env, base_algorithm_arguments, check_options
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 
 EVALUATION_MODES = ("auto", "envs", "vec_env")
 
 SelfPopulationAlgorithm = TypeVar("SelfPopulationAlgorithm", bound="PopulationAlgorithm")
 
-# the SB3-side options of CEM's and LSRS's constructors that go to PopulationAlgorithm.__init__ as they are given
-_SB3_OPTIONS = ("n_workers", "envs_per_worker", "worker_env", "worker_timeout", "backend", "ray_address", "evaluation",
-                "policy_kwargs",
-                "stats_window_size", "tensorboard_log", "seed", "verbose", "device")
-# those of them _env.check_options checks
+# the SB3-side options of CEM's and LSRS's constructors that say how populations are evaluated; each is an attribute
+_EVALUATION_OPTIONS = ("n_workers", "envs_per_worker", "worker_env", "worker_timeout", "backend", "ray_address",
+                       "evaluation")
+# the SB3-side options _env.check_options checks
 _CHECKED_OPTIONS = ("n_workers", "envs_per_worker", "worker_timeout", "stats_window_size", "seed", "verbose")
-# the method's hyperparameters PopulationAlgorithm.__init__ takes (and sets) itself
-_BASE_HYPERPARAMETERS = ("episodes_per_candidate", "normalize_observations", "reward_offset", "zero_policy")
 
 
 def _batch_of_one(obs: Any) -> Any:
@@ -325,47 +321,51 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
     #: the hyperparameter that is SB3's ``learning_rate`` (logged, scheduled); None: 0
     _learning_rate_name: ClassVar[str | None] = None
 
-    def __init__(
-        self,
-        policy: str | type[SearchPolicy],
-        env: GymEnv | str | None,
-        learning_rate: float | Callable[[float], float],
-        episodes_per_candidate: int,
-        normalize_observations: bool,
-        reward_offset: float,
-        n_workers: int,
-        envs_per_worker: int,
-        worker_env: str | Callable[[], gym.Env] | None,
-        worker_timeout: float | None,
-        backend: str,
-        ray_address: str | None,
-        evaluation: str,
-        zero_policy: bool,
-        policy_kwargs: dict[str, Any] | None,
-        stats_window_size: int,
-        tensorboard_log: str | None,
-        seed: int | None,
-        verbose: int,
-        device: th.device | str,
-    ):
+    def _init_search(self, arguments: dict[str, Any]) -> None:
+        """The constructor of CEM and LSRS, from the arguments of their ``__init__`` (its ``locals()``).
+
+        Invalid hyperparameters fail before any env is built: :func:`pg_ext.sb3._env.check_options`
+        checks the SB3 side's, the core config (:meth:`_config`, a schedule at its start value)
+        the method's, then the evaluation options are checked. Each of the method's hyperparameters
+        becomes an attribute, its value as the config checked it (a schedule stays the schedule
+        given), and so does each evaluation option; then the policy and searcher are built unless
+        ``_init_setup_model=False``.
+        """
+        check_options(type(self).__name__, **{name: arguments[name] for name in _CHECKED_OPTIONS})
+        config = self._config(1.0, arguments)
+        fields = {f.name for f in dataclasses.fields(config)}
+        hyperparameters = {name: (value if name in self._schedules and callable(value) else getattr(config, name))
+                           for name, value in arguments.items() if name in fields}
         # The env is attached below, not by BaseAlgorithm: SB3 asserts finite Box bounds,
         # and the LQR task's controls are unbounded (clipping is skipped where bounds are infinite).
         super().__init__(
-            policy,
+            arguments["policy"],
             None,
-            learning_rate=learning_rate,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
+            learning_rate=hyperparameters[self._learning_rate_name] if self._learning_rate_name else 0.0,
             support_multi_env=True,
-            seed=seed,
+            **base_algorithm_arguments(arguments),
         )
         if self.device.type != "cpu":
-            if str(device) != "auto":
-                warnings.warn(f"{type(self).__name__} evaluates populations on the CPU; device={device!r} is ignored")
+            if str(arguments["device"]) != "auto":
+                warnings.warn(f"{type(self).__name__} evaluates populations on the CPU; "
+                              f"device={arguments['device']!r} is ignored")
             self.device = th.device("cpu")
+        self._check_evaluation_options(**{name: arguments[name] for name in _EVALUATION_OPTIONS})
+        for name, value in hyperparameters.items():
+            setattr(self, name, value)
+        for name in _EVALUATION_OPTIONS:
+            setattr(self, name, arguments[name])
+        self._searcher = None
+        self._search_state: dict[str, Any] | None = None  # only set while saving / loading
+        if arguments["env"] is not None:
+            self._attach_env(arguments["env"])
+            self._check_workers()
+        if arguments["_init_setup_model"]:
+            self._setup_model()
+
+    @staticmethod
+    def _check_evaluation_options(n_workers: int, envs_per_worker: int, worker_env, worker_timeout: float | None,
+                                  backend: str, ray_address: str | None, evaluation: str) -> None:
         if evaluation not in EVALUATION_MODES:
             raise ValueError(f"evaluation must be one of {EVALUATION_MODES}; got {evaluation!r}")
         if n_workers < 0 or envs_per_worker < 1:
@@ -377,50 +377,6 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
             check_address(ray_address)
         elif ray_address is not None:
             raise ValueError(f"ray_address={ray_address!r} is for backend='ray'; this model's backend is {backend!r}")
-        if episodes_per_candidate < 1:
-            raise ValueError(f"episodes_per_candidate must be >= 1; got {episodes_per_candidate}")
-        self.episodes_per_candidate = episodes_per_candidate
-        self.normalize_observations = normalize_observations
-        self.reward_offset = float(reward_offset)
-        self.n_workers = n_workers
-        self.envs_per_worker = envs_per_worker
-        self.worker_env = worker_env
-        self.worker_timeout = worker_timeout
-        self.backend = backend
-        self.ray_address = ray_address
-        self.evaluation = evaluation
-        self.zero_policy = zero_policy
-        self._searcher = None
-        self._search_state: dict[str, Any] | None = None  # only set while saving / loading
-        if env is not None:
-            self._attach_env(env)
-            self._check_workers()
-
-    def _init_search(self, arguments: dict[str, Any]) -> None:
-        """The constructor of CEM and LSRS, from the arguments of their ``__init__`` (its ``locals()``).
-
-        Invalid hyperparameters fail before any env is built: :func:`pg_ext.sb3._env.check_options`
-        checks the SB3 side's, the core config (:meth:`_config`, a schedule at its start value)
-        the method's. Each of the method's hyperparameters becomes an attribute, its value as the
-        config checked it (a schedule stays the schedule given); then the policy and searcher
-        are built unless ``_init_setup_model=False``.
-        """
-        check_options(type(self).__name__, **{name: arguments[name] for name in _CHECKED_OPTIONS})
-        config = self._config(1.0, arguments)
-        fields = {f.name for f in dataclasses.fields(config)}
-        hyperparameters = {name: (value if name in self._schedules and callable(value) else getattr(config, name))
-                           for name, value in arguments.items() if name in fields}
-        PopulationAlgorithm.__init__(
-            self, arguments["policy"], arguments["env"],
-            learning_rate=hyperparameters[self._learning_rate_name] if self._learning_rate_name else 0.0,
-            **{name: hyperparameters[name] for name in _BASE_HYPERPARAMETERS},
-            **{name: arguments[name] for name in _SB3_OPTIONS},
-        )
-        for name, value in hyperparameters.items():
-            if name not in _BASE_HYPERPARAMETERS:
-                setattr(self, name, value)
-        if arguments["_init_setup_model"]:
-            self._setup_model()
 
     def _config(self, progress_remaining: float = 1.0, values: dict[str, Any] | None = None):
         """The core config (:attr:`_config_class`) of the hyperparameters in ``values`` (default: this

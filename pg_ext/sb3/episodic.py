@@ -45,7 +45,6 @@ after ``load`` is not bit-identical to uninterrupted training.
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -55,7 +54,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import get_device, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -67,7 +66,7 @@ from pg_ext.core.score import (
 )
 from pg_ext.core.validation import validate_pg_hyperparameters
 
-from ._env import TaskIdsAndSavedBy, attach_env, check_options
+from ._env import BASE_ALGORITHM_ARGUMENTS, TaskIdsAndSavedBy, attach_env, base_algorithm_arguments, check_options
 from .ac_policies import (
     GAUSSIAN,
     ActorPolicy,
@@ -85,6 +84,12 @@ SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
 # an episode in progress that has not ended this many VecEnv steps after the cut-off is
 # taken to have no time limit
 _MAX_WAIT_STEPS = 100_000
+
+#: the hyperparameters of PG's and QVAC's constructors that :class:`EpisodicOnPolicyAlgorithm` handles itself
+SHARED_HYPERPARAMETERS = ("learning_rate", "n_steps", "gamma", "ent_coef", "max_grad_norm", "n_critic_epochs",
+                          "critic_batch_size")
+# those of them SB3's OnPolicyAlgorithm.__init__ takes (and sets)
+_ON_POLICY_HYPERPARAMETERS = ("learning_rate", "n_steps", "gamma", "ent_coef", "max_grad_norm")
 
 
 def _entry(obs, i: int):
@@ -252,7 +257,9 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
     not, so :meth:`_setup_model` builds an :class:`EpisodeBuffer` instead and
     :meth:`collect_rollouts` fills it with whole episodes.
 
-    Subclasses implement :meth:`train` and may add critics (:meth:`_setup_critics`).
+    Subclasses implement :meth:`train` and may add critics (:meth:`_setup_critics`). Their
+    constructor takes the arguments below (with these meanings) and its method's own
+    hyperparameters, and hands them all to :meth:`_init_method`.
 
     :param policy: the policy (``"MlpPolicy"``, ``"MultiInputPolicy"`` for Dict observations,
         ``"CnnPolicy"``, ``"LinearPolicy"`` or an ``ActorPolicy`` class)
@@ -291,77 +298,47 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
     # core's checks of the hyperparameters (pg_ext.core.validation); QVAC has its own table
     _validate: ClassVar = staticmethod(validate_pg_hyperparameters)
 
-    def __init__(
-        self,
-        policy: str | type[ActorPolicy],
-        env: GymEnv | str | None,
-        learning_rate: float | Schedule,
-        n_steps: int,
-        gamma: float,
-        ent_coef: float,
-        max_grad_norm: float | None,
-        n_critic_epochs: int,
-        critic_batch_size: int,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-    ):
-        # invalid hyperparameters fail here, before any env is built: core checks them
+    def _init_method(self, arguments: dict[str, Any]) -> None:
+        """The constructor body PG and QVAC share, from the arguments of their ``__init__`` (its ``locals()``).
+
+        Invalid hyperparameters fail before any env is built: core checks the method's own
+        (those not in :data:`SHARED_HYPERPARAMETERS`; :attr:`_validate`, then
+        :meth:`_check_combinations`), then the shared ones, then
+        :func:`pg_ext.sb3._env.check_options` the SB3 side's. Each hyperparameter becomes an
+        attribute, its value as core checked it; ``critic_kwargs`` a copy. The caller builds the
+        networks.
+        """
         owner = type(self).__name__
-        hp = self._validate(owner, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, ent_coef=ent_coef,
-                            max_grad_norm=max_grad_norm, n_critic_epochs=n_critic_epochs,
-                            critic_batch_size=critic_batch_size)
-        check_options(owner, stats_window_size=stats_window_size, seed=seed, verbose=verbose)
+        not_own = {*SHARED_HYPERPARAMETERS, *BASE_ALGORITHM_ARGUMENTS, "self", "__class__", "policy", "env",
+                   "critic_kwargs", "_init_setup_model"}
+        own = self._validate(owner, **{k: v for k, v in arguments.items() if k not in not_own})
+        self._check_combinations(own)
+        hp = self._validate(owner, **{name: arguments[name] for name in SHARED_HYPERPARAMETERS})
+        check_options(owner, **{name: arguments[name] for name in ("stats_window_size", "seed", "verbose")})
         # The env is attached below, not by BaseAlgorithm, which asserts finite Box bounds:
         # lqr/dean's controls are unbounded (a Gaussian policy needs no bounds; clipping to
         # infinite bounds leaves the action as it is), and the space check must name the
         # algorithm in a ValueError.
         super().__init__(
-            policy,
+            arguments["policy"],
             None,  # type: ignore[arg-type]
-            learning_rate=hp["learning_rate"],
-            n_steps=hp["n_steps"],
-            gamma=hp["gamma"],
+            **{name: hp[name] for name in _ON_POLICY_HYPERPARAMETERS},
+            # A2C's pieces that whole-episode estimators do not use
             gae_lambda=1.0,
-            ent_coef=hp["ent_coef"],
             vf_coef=0.0,
-            max_grad_norm=hp["max_grad_norm"],  # type: ignore[arg-type]
             use_sde=False,
             sde_sample_freq=-1,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
             _init_setup_model=False,
+            **base_algorithm_arguments(arguments),
         )
-        if env is not None:
-            self._attach_env(env)
+        if arguments["env"] is not None:
+            self._attach_env(arguments["env"])
         self.n_critic_epochs = hp["n_critic_epochs"]
         self.critic_batch_size = hp["critic_batch_size"]
         self._n_updates = 0
         # whole-episode rollouts with a reset per update (see the module docstring);
         # False: fixed n_steps rollouts that carry episodes over, for transition-based updates
         self.whole_episodes = True
-
-    def _init_method(self, arguments: dict[str, Any]) -> None:
-        """The constructor body PG and QVAC share, from the arguments of their ``__init__`` (its ``locals()``).
-
-        Invalid hyperparameters fail before any env is built: core checks the method's own
-        (those this class's ``__init__`` does not take; :attr:`_validate`, then
-        :meth:`_check_combinations`), then this class's ``__init__`` the shared ones. Each own
-        hyperparameter becomes an attribute, its value as core checked it; ``critic_kwargs`` a
-        copy. The caller builds the networks.
-        """
-        shared = [name for name in inspect.signature(EpisodicOnPolicyAlgorithm.__init__).parameters if name != "self"]
-        not_own = {*shared, "self", "__class__", "critic_kwargs", "_init_setup_model"}
-        own = self._validate(type(self).__name__, **{k: v for k, v in arguments.items() if k not in not_own})
-        self._check_combinations(own)
-        EpisodicOnPolicyAlgorithm.__init__(self, **{name: arguments[name] for name in shared})
         for name, value in own.items():
             setattr(self, name, value)
         self.critic_kwargs = dict(arguments["critic_kwargs"] or {})
