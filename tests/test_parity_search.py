@@ -130,12 +130,16 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / scale) if scale > 0 else 0.0
 
 
-@pytest.mark.parametrize("settings", ["defaults", "explicit"])
+# the defaults but ARS's online state filter, per episode (issue #24)
+PER_EPISODE = {"observation_statistics": "episode"}
+
+
+@pytest.mark.parametrize("settings", ["defaults", "explicit", "per-episode-statistics"])
 @pytest.mark.parametrize("arch", [None, MLP_ARCH], ids=["linear", "mlp"])
 @pytest.mark.parametrize("task", ["lqr/dean", "classic/Pendulum-v1"])
 @pytest.mark.parametrize("method", ["LSRS", "CEM"])
 def test_sb3_and_torchrl_give_the_same_parameters_after_every_iteration(method, task, arch, settings):
-    kw = {} if settings == "defaults" else dict(EXPLICIT[method])
+    kw = {"defaults": {}, "explicit": EXPLICIT[method], "per-episode-statistics": PER_EPISODE}[settings].copy()
     seed = 3
     initial, sb3, sb3_start = _sb3_run(method, task, arch, kw, seed)
     torchrl, torchrl_start = _torchrl_run(method, task, arch, kw, seed, initial)

@@ -416,11 +416,51 @@ class EpisodeAccumulator:
 
 @dataclass
 class Normalizer:
-    """Fixed observation statistics applied during one population's rollouts (ARS V2)."""
+    """The observation statistics applied during one population's rollouts (ARS V2).
+
+    ``per_episode=False``: (x - mean) / std with the statistics fixed for the whole
+    population. ``per_episode=True``: each episode normalises state x_t with those
+    statistics merged with its own states x_0..x_t (ARS's online filter, kept per episode
+    so that every episode's inputs depend on its own job alone -- not on which worker ran
+    it or what ran before it there); ``count`` and ``var`` are the fixed statistics'
+    size and variance, which that merge needs (:meth:`episode_normalized`).
+    """
 
     mean: np.ndarray
     std: np.ndarray
+    count: int = 0
+    var: np.ndarray | None = None
+    per_episode: bool = False
+    std_floor: float = 1e-8
 
     @classmethod
-    def from_stats(cls, stats: RunningObservationStats) -> Normalizer:
-        return cls(stats.mean.copy(), stats.std.copy())
+    def from_stats(cls, stats: RunningObservationStats, per_episode: bool = False) -> Normalizer:
+        return cls(stats.mean.copy(), stats.std.copy(), stats.count, stats.var.copy(), per_episode, stats.std_floor)
+
+    def normalize(self, obs: np.ndarray, acc: EpisodeAccumulator, rows=slice(None)) -> np.ndarray:
+        """The policy's inputs for the states ``obs`` of slots ``rows`` of ``acc``, just added to its books.
+
+        Every rollout loop calls this after :meth:`EpisodeAccumulator.add_states`, so that
+        with ``per_episode`` each row's statistics hold its episode's states up to x_t
+        (``acc.lengths`` steps taken, so lengths + 1 states).
+        """
+        if not self.per_episode:
+            return (obs - self.mean) / self.std
+        m = acc.moments
+        counts = np.asarray(acc.lengths, dtype=np.float64)[rows] + 1.0
+        return self.episode_normalized(obs, m.shift[rows], m.sum[rows], m.sumsq[rows], counts)
+
+    def episode_normalized(self, obs: np.ndarray, shift: np.ndarray, dev_sum: np.ndarray, dev_sumsq: np.ndarray,
+                           counts: np.ndarray) -> np.ndarray:
+        """(x_t - mean_t) / std_t per row, with mean_t, var_t those of the fixed statistics and the
+        row's episode so far (``counts`` states, as :class:`StateMoments` holds them: sums of
+        x - shift) together, by the parallel-variance merge of :func:`pg_ext.core.normalization.merge_moments`."""
+        n_e = counts[:, None]
+        ep_mean_dev = dev_sum / n_e
+        ep_m2 = np.maximum(dev_sumsq - dev_sum * ep_mean_dev, 0.0)
+        n = self.count + n_e
+        delta = shift + ep_mean_dev - self.mean
+        mean = self.mean + delta * (n_e / n)
+        m2 = ep_m2 + self.var * self.count + delta * delta * (self.count * n_e / n)
+        std = np.maximum(np.sqrt(m2 / n), self.std_floor)
+        return (obs - mean) / std

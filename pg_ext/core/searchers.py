@@ -45,12 +45,13 @@ def common_episode_seeds(seed: int, iteration: int, n_directions: int, episodes:
 class _ObservationNormalization:
     """ARS V2's state normalisation: statistics of every state visited so far, frozen per iteration."""
 
-    def __init__(self, obs_dim: int, enabled: bool):
+    def __init__(self, obs_dim: int, enabled: bool, per_episode: bool = False):
         self.enabled = enabled
+        self.per_episode = per_episode
         self.stats = RunningObservationStats(obs_dim)
 
     def normalizer(self) -> Normalizer | None:
-        return Normalizer.from_stats(self.stats) if self.enabled else None
+        return Normalizer.from_stats(self.stats, self.per_episode) if self.enabled else None
 
     def absorb(self, result: PopulationResult) -> None:
         if self.enabled:
@@ -65,7 +66,8 @@ class _Searcher:
         self.config = config
         self.seed = int(seed)
         self.iteration = 0
-        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations)
+        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations,
+                                                  config.observation_statistics == "episode")
         self._asked: Population | None = None
 
     def normalizer(self) -> Normalizer | None:
@@ -77,9 +79,19 @@ class _Searcher:
 class _RolloutConfig:
     """The fields LSRSConfig and CEMConfig share: how candidates are rolled out and where the
     search starts. Every field of a config is checked when it is built, once for the
-    SB3 and TorchRL faces (:mod:`pg_ext.core.validation`)."""
+    SB3 and TorchRL faces (:mod:`pg_ext.core.validation`).
+
+    ``observation_statistics`` says which states the normaliser's mu and sigma hold while
+    an episode runs: ``"iteration"``, all states of the iterations before (ARS V2 with
+    statistics frozen per iteration); ``"episode"``, those merged with the episode's own
+    states up to the current one (ARS's online filter, which in the authors' code runs per
+    worker; kept per episode here so that every episode depends on its own job alone and
+    results stay the same for any number of workers; see
+    :class:`pg_ext.core.jobs.Normalizer`). The statistics carried to the next iteration
+    are those of every state visited either way."""
 
     normalize_observations: bool = True
+    observation_statistics: str = "iteration"
     common_random_numbers: bool = False
     episodes_per_candidate: int = 1
     reward_offset: float = 0.0
@@ -87,6 +99,7 @@ class _RolloutConfig:
 
     def _check_rollout_fields(self, owner: str) -> None:
         self.normalize_observations = check_bool("normalize_observations", self.normalize_observations, owner=owner)
+        check_choice("observation_statistics", self.observation_statistics, ("iteration", "episode"), owner=owner)
         self.common_random_numbers = check_bool("common_random_numbers", self.common_random_numbers, owner=owner)
         self.episodes_per_candidate = check_int("episodes_per_candidate", self.episodes_per_candidate, 1, owner=owner)
         self.reward_offset = check_float("reward_offset", self.reward_offset, owner=owner)
@@ -265,6 +278,7 @@ class LSRSSearcher(_Searcher):
         self.seed = int(state["seed"])
         self.config = LSRSConfig(**state["config"])
         self.obs_norm.enabled = self.config.normalize_observations
+        self.obs_norm.per_episode = self.config.observation_statistics == "episode"
         self.obs_norm.stats.load_state_dict(state["obs_stats"])
 
 
@@ -426,4 +440,5 @@ class CEMSearcher(_Searcher):
         self.iteration, self.seed = int(state["iteration"]), int(state["seed"])
         self.config = CEMConfig(**state["config"])
         self.obs_norm.enabled = self.config.normalize_observations
+        self.obs_norm.per_episode = self.config.observation_statistics == "episode"
         self.obs_norm.stats.load_state_dict(state["obs_stats"])

@@ -202,7 +202,7 @@ class VecEnvEvaluator:
                 rows = slice(None) if len(busy) == n else busy
                 acc.add_states(rows, x[rows])
             if normalizer is not None:
-                x = (x - normalizer.mean) / normalizer.std
+                x = normalizer.normalize(x, acc)
             actions = self.head.actions(pool_params, x)
             try:
                 obs, rewards, dones, infos = env.step(actions)

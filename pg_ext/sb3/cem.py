@@ -73,6 +73,11 @@ class CEM(PopulationAlgorithm):
     :param episodes_per_candidate: episodes averaged per candidate
     :param normalize_observations: ARS V2's state normalisation, (x - mu) / sigma with the
         statistics of all states seen before the iteration; part of the saved policy
+    :param observation_statistics: with ``normalize_observations``, which states
+        sigma and mu hold while an episode runs: ``"iteration"``, those of all states seen
+        before the iteration (fixed during it); ``"episode"``, those and the episode's own
+        states so far, x_t included (ARS's online filter, kept per episode so results do
+        not depend on the workers); the next iteration's statistics are the same either way
     :param reward_offset: added to every reward in the search objective (e.g. -1 to
         cancel Hopper's alive bonus); logged episode returns stay raw
     :param n_workers: 0 or 1: evaluate in this process; > 1: in worker processes, which
@@ -126,6 +131,7 @@ class CEM(PopulationAlgorithm):
         common_random_numbers: bool = CEMConfig.common_random_numbers,
         episodes_per_candidate: int = CEMConfig.episodes_per_candidate,
         normalize_observations: bool = CEMConfig.normalize_observations,
+        observation_statistics: str = CEMConfig.observation_statistics,
         reward_offset: float = CEMConfig.reward_offset,
         # SB3's side: how the populations are evaluated
         n_workers: int = 1,

@@ -98,6 +98,11 @@ class LSRS(PopulationAlgorithm):
     :param normalize_observations: ARS V2's state normalisation: the policy sees
         (x - mu) / sigma with the statistics of all states seen before the iteration;
         they are part of the policy and saved with it
+    :param observation_statistics: with ``normalize_observations``, which states
+        sigma and mu hold while an episode runs: ``"iteration"``, those of all states seen
+        before the iteration (fixed during it); ``"episode"``, those and the episode's own
+        states so far, x_t included (ARS's online filter, kept per episode so results do
+        not depend on the workers); the next iteration's statistics are the same either way
     :param reward_offset: added to every reward in the search objective (e.g. -1 on
         Hopper); logged episode returns stay raw. ARS's ``alive_bonus_offset`` (an alias)
     :param n_workers: 0 or 1: evaluate in this process; > 1: in that many worker
@@ -164,6 +169,7 @@ class LSRS(PopulationAlgorithm):
         common_random_numbers: bool = LSRSConfig.common_random_numbers,
         episodes_per_candidate: int = LSRSConfig.episodes_per_candidate,
         normalize_observations: bool = LSRSConfig.normalize_observations,
+        observation_statistics: str = LSRSConfig.observation_statistics,
         reward_offset: float = LSRSConfig.reward_offset,
         # SB3's side: how the populations are evaluated
         n_workers: int = 1,

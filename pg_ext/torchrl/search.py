@@ -811,10 +811,6 @@ class _PopulationSearch:
         alive = torch.zeros(B, dtype=torch.bool)
         alive[: len(jobs)] = True
         acc = EpisodeAccumulator(B, self.obs_dim, self.task, reward_offset)
-        mean = std = None
-        if normalizer is not None:
-            mean = torch.as_tensor(normalizer.mean)
-            std = torch.as_tensor(normalizer.std)
         step = 0
         in_keys = list(self.policy.in_keys)
 
@@ -835,8 +831,9 @@ class _PopulationSearch:
             if not bool(finite.all()):  # finished rows: any finite input will do, their steps are not used
                 x = torch.where(finite[:, None], x, torch.zeros_like(x))
                 policy_td.set(key, x.to(obs.dtype).reshape(obs.shape))
-            if mean is not None:
-                policy_td.set(key, ((x - mean) / std).to(obs.dtype).reshape(obs.shape))
+            if normalizer is not None:  # core's rule (per iteration or per episode), on numpy views of x
+                normalized = torch.from_numpy(normalizer.normalize(x.numpy(), acc))
+                policy_td.set(key, normalized.to(obs.dtype).reshape(obs.shape))
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 out = self._policy(params, policy_td, self._batched)
             action = out.get(self.env.action_key)
@@ -1078,6 +1075,9 @@ class LSRS(_PopulationSearch):
     :param scale_by_return_std: divide the step by the std of the returns used (ARS)
     :param normalize_observations: the policy reads (x - mu) / sigma with the statistics of
         all states seen before the iteration (ARS V2); see :meth:`observation_norm`
+    :param observation_statistics: ``"iteration"`` (those statistics, fixed during the
+        iteration) or ``"episode"`` (merged with the episode's own states so far: ARS's
+        online filter, per episode), as :class:`pg_ext.sb3.LSRS`'s
     :param common_random_numbers: roll theta + xi and theta - xi out under the same env seed
     :param episodes_per_candidate: episodes averaged per candidate
     :param reward_offset: added to every reward in the search objective (ARS's alive-bonus offset)
@@ -1099,6 +1099,7 @@ class LSRS(_PopulationSearch):
                  antithetic: bool = LSRSConfig.antithetic, directions: str = LSRSConfig.directions,
                  update: str = LSRSConfig.update, scale_by_return_std: bool = LSRSConfig.scale_by_return_std,
                  normalize_observations: bool = LSRSConfig.normalize_observations,
+                 observation_statistics: str = LSRSConfig.observation_statistics,
                  common_random_numbers: bool = LSRSConfig.common_random_numbers,
                  episodes_per_candidate: int = LSRSConfig.episodes_per_candidate,
                  reward_offset: float = LSRSConfig.reward_offset, zero_policy: bool = LSRSConfig.zero_policy,
@@ -1128,6 +1129,7 @@ class CEM(_PopulationSearch):
     :param learning_rate: the smoothing a in (0, 1]: mean <- (1 - a) mean + a new_mean, and the
         same for the elite rule's std (Rubinstein & Kroese); 1 is the unsmoothed update
     :param normalize_observations: as :class:`LSRS`'s
+    :param observation_statistics: as :class:`LSRS`'s
     :param common_random_numbers: roll every sample of a population out under the same env
         seeds, so the ranking compares policies rather than noise draws
     :param episodes_per_candidate: episodes averaged per sample
@@ -1151,6 +1153,7 @@ class CEM(_PopulationSearch):
                  extra_noise_schedule: str = CEMConfig.extra_noise_schedule,
                  learning_rate: float = CEMConfig.learning_rate,
                  normalize_observations: bool = CEMConfig.normalize_observations,
+                 observation_statistics: str = CEMConfig.observation_statistics,
                  common_random_numbers: bool = CEMConfig.common_random_numbers,
                  episodes_per_candidate: int = CEMConfig.episodes_per_candidate,
                  reward_offset: float = CEMConfig.reward_offset, zero_policy: bool = CEMConfig.zero_policy,
