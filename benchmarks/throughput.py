@@ -7,8 +7,10 @@ Prints, from one run (the machine is noisy, so only ratios within a run count):
 - the limit: gymnasium ``env.step`` with pre-drawn random actions, one thread
   (``gym.make`` of the task, and our ``make_gym_env`` with its float32 cast);
 - LSRS's population evaluation with a linear policy on one worker (one process, a pool of
-  envs, one matmul per step) and on all cores (worker processes), and on a local Ray
-  cluster when Ray is installed;
+  envs, one matmul per step; in this process, stepping the envs as they are, and as one
+  worker process, which steps them under gymnasium's bookkeeping wrappers), on all cores
+  (worker processes), and on a local Ray cluster when Ray is installed; the workers'
+  rate over as many times the limit (issue #24's figure);
 - the same for an MLP policy (2 x 64, tanh; one vmapped torch forward per step);
 - sb3-contrib ARS ``learn`` with its LinearPolicy on the same task and number of envs.
 """
@@ -38,6 +40,25 @@ def limit_steps_per_second(make_env, steps: int, seed: int = 0) -> float:
     return steps / elapsed
 
 
+def _limit_in_a_process(task_id: str, steps: int) -> float:
+    import gymnasium as gym
+
+    from pg_ext.envs import get_task, make_gym_env
+
+    spec = get_task(task_id)
+    return limit_steps_per_second(lambda: gym.make(spec.gym_id) if spec.source != "dmc" else make_gym_env(task_id),
+                                  steps)
+
+
+def parallel_limit(task_id: str, steps: int, n_processes: int) -> float:
+    """The limit on ``n_processes`` cores at once: that many processes stepping alone, their rates summed
+    (what the cores deliver together, shared caches and clocks included)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(n_processes) as pool:
+        return float(sum(pool.starmap(_limit_in_a_process, [(task_id, steps)] * n_processes)))
+
+
 def population(head, n_directions: int, seed: int = 0):
     from pg_ext.core.population import Candidate, Population
 
@@ -56,6 +77,56 @@ def evaluator_steps_per_second(evaluator, pop, repeats: int) -> float:
         result = evaluator.evaluate(pop, 1, seeds + 1000 * (r + 1))
         rates.append(result.timesteps / (time.perf_counter() - start))
     return float(np.median(rates))
+
+
+def step_time_breakdown(task_id: str, head, pop, n_envs: int, replay_steps: int = 8000) -> dict[str, float]:
+    """Microseconds per env step of one worker's loop (``evaluate_jobs`` on its own envs, wrappers
+    peeled as a worker does), split into the simulator's ``step`` inside the loop and the loop's
+    own work (batched policy, state sums, bookkeeping); and the same actions replayed on one env
+    in a bare loop, and random actions there (the limit's controls): the policy's actions and
+    stepping many envs in turn change what a MuJoCo step costs, apart from any overhead of ours."""
+    from pg_ext.core.evaluators import evaluate_jobs, stepping_view
+    from pg_ext.core.jobs import make_jobs
+    from pg_ext.envs import make_gym_env
+
+    envs = [make_gym_env(task_id) for _ in range(n_envs)]
+    inside, taken = [0.0], []
+    for env in envs:
+        inner = stepping_view(env).env
+        step = inner.step
+
+        def timed(action, step=step):
+            start = time.perf_counter()
+            out = step(action)
+            inside[0] += time.perf_counter() - start
+            taken.append(np.array(action))
+            return out
+
+        inner.step = timed
+    n = len(pop.candidates)
+    jobs = make_jobs(n, 1, np.arange(n).reshape(n, 1))
+    start = time.perf_counter()
+    results = evaluate_jobs(envs, head, pop.parameters(), jobs, None, 0.0, task_id, peel_wrappers=True)
+    total = time.perf_counter() - start
+    steps = sum(r.length for r in results)
+    bare = stepping_view(make_gym_env(task_id)).env
+
+    def replay(actions) -> float:
+        bare.reset(seed=0)
+        start = time.perf_counter()
+        for action in actions:
+            _, _, terminated, truncated, _ = bare.step(action)
+            if terminated or truncated:
+                bare.reset()
+        return (time.perf_counter() - start) / len(actions) * 1e6
+
+    rng = np.random.default_rng(0)
+    random_actions = rng.uniform(bare.action_space.low, bare.action_space.high,
+                                 (replay_steps, *bare.action_space.shape))
+    return {"loop": total / steps * 1e6, "env.step in the loop": inside[0] / steps * 1e6,
+            "loop's own work": (total - inside[0]) / steps * 1e6,
+            "the loop's actions replayed on one env": replay(taken[:replay_steps]),
+            "random actions on one env": replay(random_actions)}
 
 
 def mlp_head(env):
@@ -115,6 +186,9 @@ def main(argv: list[str] | None = None) -> None:
     if spec.source != "dmc":
         rows.append(("  the same through make_gym_env (float32 cast)",
                      limit_steps_per_second(lambda: make_gym_env(args.task), args.limit_steps)))
+    if args.workers > 1:
+        together = parallel_limit(args.task, args.limit_steps, args.workers)
+        rows.append((f"  {args.workers} processes at once, summed", together))
 
     probe = make_gym_env(args.task)
     heads = {"linear": make_linear_head(probe.observation_space, probe.action_space)}
@@ -127,6 +201,10 @@ def main(argv: list[str] | None = None) -> None:
         rate = evaluator_steps_per_second(InProcessEvaluator(envs, head, args.task), pop, args.repeats)
         one_worker[name] = rate
         rows.append((f"LSRS evaluation, {name}, 1 worker x {args.n_envs} envs", rate))
+        with ProcessPoolEvaluator(args.task, head, n_workers=1, envs_per_worker=args.n_envs) as pool:
+            # a worker process steps its own envs under gymnasium's bookkeeping wrappers (stepping_view)
+            rows.append((f"LSRS evaluation, {name}, 1 worker process x {args.n_envs} envs",
+                         evaluator_steps_per_second(pool, pop, args.repeats)))
         if args.workers > 1:
             with ProcessPoolEvaluator(args.task, head, n_workers=args.workers, envs_per_worker=args.n_envs) as pool:
                 rows.append((f"LSRS evaluation, {name}, {args.workers} worker processes x {args.n_envs} envs",
@@ -142,6 +220,8 @@ def main(argv: list[str] | None = None) -> None:
             except ImportError:
                 rows.append(("LSRS evaluation on Ray (not installed: pip install 'pg-ext[ray]')", None))
 
+    breakdown = step_time_breakdown(args.task, heads["linear"], population(heads["linear"], args.directions),
+                                    args.n_envs)
     budget = 2 * args.directions * spec.horizon * 3
     rows.append((f"sb3-contrib ARS learn, LinearPolicy, {args.n_envs} envs",
                  sb3_contrib_ars_steps_per_second(args.task, args.n_envs, budget)))
@@ -153,12 +233,19 @@ def main(argv: list[str] | None = None) -> None:
         shown = "n/a" if rate is None else f"{rate:,.0f}"
         ratio = "" if rate is None else f"{rate / limit:.2f}"
         print(f"| {name} | {shown} | {ratio} |")
+    print(f"\nWhere one worker's time goes (linear, {args.n_envs} envs; microseconds per env step):\n")
+    print("| part | us/step |\n|---|---:|")
+    for name, us in breakdown.items():
+        print(f"| {name} | {us:.1f} |")
     ars = dict(rows).get(f"sb3-contrib ARS learn, LinearPolicy, {args.n_envs} envs")
     if ars:
         print(f"\nLSRS linear, 1 worker / sb3-contrib ARS ({args.n_envs} envs): {one_worker['linear'] / ars:.2f}")
     multi = dict(rows).get(f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs")
     if multi:
         print(f"LSRS linear, {args.workers} workers / 1 worker: {multi / one_worker['linear']:.2f}")
+        # issue #24's figure: the workers against as many cores each stepping the simulator alone
+        print(f"LSRS linear, {args.workers} workers / ({args.workers} x limit): {multi / (args.workers * limit):.2f}; "
+              f"/ ({args.workers} processes stepping at once): {multi / together:.2f}")
 
 
 if __name__ == "__main__":

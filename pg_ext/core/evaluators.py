@@ -91,6 +91,7 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
     task: str = "env",
     max_episode_steps: int | None = None,
     on_step: Callable[[PoolSteps], bool] | None = None,
+    peel_wrappers: bool = False,
 ) -> list[JobResult]:
     """Run ``jobs`` on a pool of gymnasium envs; the actions of all live envs come from one batched call.
 
@@ -113,6 +114,8 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
     :param on_step: called after each pass over the live envs with the :class:`PoolSteps`
         taken; returning False stops the evaluation early (an SB3 callback asking to stop),
         which raises :class:`EvaluationStopped`. None: nothing is recorded
+    :param peel_wrappers: step each env's :func:`stepping_view` (the same results, faster): for
+        envs nobody else steps, i.e. a worker's own
     :return: one :class:`JobResult` per job, in the order the jobs finished, each with its
         last observation and whether a time limit ended it
     """
@@ -122,6 +125,11 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
     obs_dim, copy_obs = encoder.dim, encoder.identity
     pool = list(envs[: len(jobs)])
     n = len(pool)
+    views = [stepping_view(env) if peel_wrappers else SteppingView(env) for env in pool]
+    step_fns = [view.env.step for view in views]
+    casts = [view.dtype for view in views]
+    # a TimeLimit peeled off truncates here; math.inf: no limit of its own to enforce
+    time_limits = [view.time_limit if view.time_limit is not None else math.inf for view in views]
     pending = list(reversed(jobs))  # pop() takes jobs in order
     acc = EpisodeAccumulator(n, obs_dim, task, reward_offset)
     # The accumulator's per-env lists, updated in place per step: a method call per env
@@ -139,7 +147,9 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
             return False
         job = pending.pop()
         try:
-            obs, _ = pool[i].reset(seed=job.seed)
+            obs, _ = views[i].env.reset(seed=job.seed)
+            if casts[i] is not None:
+                obs = casts[i](obs)
         except Exception as err:
             raise EvaluationError(f"{task}: reset failed for candidate {job.candidate} (seed {job.seed}): {err!r}") from err
         if copy_obs:
@@ -168,14 +178,16 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
             continue
         acc.add_states(rows, obs)
         if normalizer is not None:
-            obs = (obs - normalizer.mean) / normalizer.std
+            obs = normalizer.normalize(obs, acc, rows)
         actions = policies.actions(rows, obs)
         if record:
             taken = PoolSteps(list(live), actions, [], [], [], [])
         still_live = []
         for k, i in enumerate(live):
             try:
-                next_obs, reward, terminated, truncated, info = pool[i].step(actions[k])
+                next_obs, reward, terminated, truncated, info = step_fns[i](actions[k])
+                if casts[i] is not None:
+                    next_obs = casts[i](next_obs)
             except Exception as err:
                 job = acc.jobs[i]
                 raise EvaluationError(
@@ -189,6 +201,7 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
             else:
                 ret_raw[i] += reward
                 steps[i] += 1
+                truncated = truncated or steps[i] >= time_limits[i]
                 done = terminated or truncated or steps[i] >= horizon
             if done:
                 cut = not terminated and (truncated or steps[i] >= horizon)
@@ -216,6 +229,49 @@ def evaluate_jobs(  # noqa: C901 - the hot loop stays one function: no call per 
             raise EvaluationStopped(len(acc.finished))
         live = still_live
     return acc.finished
+
+
+@dataclass(frozen=True)
+class SteppingView:
+    """What a worker steps in place of an env: the env under gymnasium's bookkeeping wrappers.
+
+    ``gym.make`` wraps every env in ``PassiveEnvChecker``, ``OrderEnforcing`` and
+    ``TimeLimit``, and pg_ext's tasks add a float32 ``DtypeObservation``: four Python calls
+    per step around the simulator's own, about a tenth of a HalfCheetah step. A worker's
+    envs are its own (nobody else steps them), so it may step ``env`` directly and do their
+    work itself: cast each observation to ``dtype`` (None: as it comes) and truncate
+    episodes at ``time_limit`` steps (None: no limit). The results are the same bit for bit.
+    """
+
+    env: Any
+    dtype: Any = None
+    time_limit: int | None = None
+
+
+_BOOKKEEPING_WRAPPER_NAMES = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
+
+
+def stepping_view(env) -> SteppingView:
+    """Peel, from the outside in, the wrappers whose work :class:`SteppingView` does itself.
+
+    An outer ``DtypeObservation`` of a Box becomes the cast, ``TimeLimit`` the step limit
+    (the smaller one if several), ``OrderEnforcing`` and ``PassiveEnvChecker`` nothing (a
+    worker resets before it steps). Only a stack of these alone is peeled: with any other
+    wrapper in it (which might act on what ``TimeLimit`` says) the env is stepped as it is.
+    """
+    import gymnasium as gym
+
+    whole, dtype, time_limit = env, None, None
+    if isinstance(env, gym.wrappers.DtypeObservation) and isinstance(env.observation_space, gym.spaces.Box):
+        dtype, env = env.observation_space.dtype.type, env.env
+    while isinstance(env, gym.Wrapper):
+        if type(env).__name__ not in _BOOKKEEPING_WRAPPER_NAMES or not type(env).__module__.startswith("gymnasium."):
+            return SteppingView(whole)
+        if type(env).__name__ == "TimeLimit":
+            limit = int(env._max_episode_steps)
+            time_limit = limit if time_limit is None else min(time_limit, limit)
+        env = env.env
+    return SteppingView(env, dtype, time_limit)
 
 
 @runtime_checkable
@@ -345,7 +401,7 @@ def run_work_item(envs: Sequence[Any], head, item: WorkItem, task: str) -> list[
     params = np.zeros((len(item.population.candidates), item.population.base.shape[0]))
     params[item.rows] = item.population.parameters(item.rows)
     return evaluate_jobs(envs, head, params, item.jobs, item.normalizer, item.reward_offset, task,
-                         item.max_episode_steps)
+                         item.max_episode_steps, peel_wrappers=True)
 
 
 def pin_one_thread() -> None:
