@@ -330,12 +330,12 @@ def method_settings(method: str, task: str) -> dict[str, Any]:
 
 def run_method(method: str, task: str, seed: int, *, threshold: float, eval_every: int, max_steps: int,
                workers: int, max_seconds: float | None = None, eval_episodes: int = 3,
-               envs_per_worker: int | None = None) -> RunRecord:
-    """One seed of ``pg_ext.sb3.LSRS``/``CEM`` under the protocol."""
+               envs_per_worker: int | None = None, overrides: dict[str, Any] | None = None) -> RunRecord:
+    """One seed of ``pg_ext.sb3.LSRS``/``CEM`` under the protocol; ``overrides`` replace the YAML's settings."""
     import pg_ext.sb3
     from pg_ext.envs import make_vec_env
 
-    settings = method_settings(method, task)
+    settings = {**method_settings(method, task), **(overrides or {})}
     policy = settings.pop("policy", "LinearPolicy")
     if "policy_kwargs" in settings:
         settings["policy_kwargs"] = resolve_policy_kwargs(settings["policy_kwargs"])
@@ -493,8 +493,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--anchor-seconds", type=float, default=720.0, help="learning-time cap of an anchor run")
     parser.add_argument("--anchor-seeds", type=int, default=None, help="seeds of the anchors (default: --seeds)")
     parser.add_argument("--ars-envs", type=int, default=8, help="sb3-contrib ARS's n_envs (the zoo's file: 1)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="replace one of the YAML's settings of every method run (a Python literal, e.g. "
+                             "--set update='least_squares' --set common_random_numbers=True); repeatable")
     parser.add_argument("--json", type=Path, default=None, help="write the per-seed records here")
     args = parser.parse_args(argv)
+    try:
+        args.overrides = parse_overrides(args.overrides)
+    except ValueError as err:
+        parser.error(str(err))
     for name in ("seeds", "workers", "max_steps", "eval_every", "eval_episodes", "ars_envs"):
         if getattr(args, name) <= 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -502,6 +509,21 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         if getattr(args, name) is not None and getattr(args, name) <= 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     return args
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["n_top=8", "update='least_squares'"]`` -> ``{"n_top": 8, "update": "least_squares"}``; a bare word is a string."""
+    overrides: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise ValueError(f"--set takes KEY=VALUE with KEY a keyword argument's name; got {item!r}")
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            value = text  # update=least_squares: a string without quotes
+        overrides[key.strip()] = value
+    return overrides
 
 
 def _progress(record: RunRecord) -> None:
@@ -527,6 +549,7 @@ def main(argv: Sequence[str] | None = None) -> list[RunRecord]:
           f"episodes every {args.eval_every:,} steps (not counted), step cap {args.max_steps:,}"
           + (f", learning-time cap {args.max_seconds:g} s" if args.max_seconds else "")
           + f", n_workers={args.workers}"
+          + (f", settings replaced: {args.overrides}" if args.overrides else "")
           + (f"; anchors: learning-time cap {args.anchor_seconds:g} s, no step cap, sb3-contrib ARS on "
              f"{args.ars_envs} envs" if args.anchors else ""), flush=True)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -538,7 +561,7 @@ def main(argv: Sequence[str] | None = None) -> list[RunRecord]:
             for seed in seeds:
                 jobs.append((task, METHODS[method][1], seed, lambda t=task, m=method, s=seed: run_method(
                     m, t, s, workers=args.workers, max_steps=args.max_steps, max_seconds=args.max_seconds,
-                    envs_per_worker=args.envs_per_worker, **common)))
+                    envs_per_worker=args.envs_per_worker, overrides=args.overrides, **common)))
         if args.anchors:
             for seed in anchor_seeds:
                 jobs.append((task, ANCHOR_ARS, seed, lambda t=task, s=seed: run_ars_anchor(

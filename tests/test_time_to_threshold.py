@@ -199,7 +199,20 @@ def test_the_anchors_run_time_capped_from_the_command(tmp_path):
 # --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("args, message", [(["--seeds", "0"], "--seeds must be positive"),
+def test_set_replaces_a_setting_of_every_run_and_the_record_says_so():
+    assert ttt.parse_overrides(["observation_statistics=episode", "n_top=None", "step_size=0.03",
+                                "update='least_squares'"]) == {
+        "observation_statistics": "episode", "n_top": None, "step_size": 0.03, "update": "least_squares"}
+    record = ttt.run_method("lsrs", PENDULUM, 0, threshold=-1e9, eval_every=PENDULUM_POPULATION,
+                            max_steps=PENDULUM_POPULATION, workers=1,
+                            overrides={"observation_statistics": "episode", "noise_std": 0.04})
+    assert record.settings["observation_statistics"] == "episode" and record.settings["noise_std"] == 0.04
+    assert record.settings["step_size"] == ttt.hyperparameters("sb3/LSRS", PENDULUM)["step_size"]  # the rest stays
+
+
+@pytest.mark.parametrize("args, message", [(["--set", "n_top"], "--set takes KEY=VALUE"),
+                                           (["--set", "2x=1"], "--set takes KEY=VALUE"),
+                                           (["--seeds", "0"], "--seeds must be positive"),
                                            (["--eval-every", "0"], "--eval-every must be positive"),
                                            (["--max-seconds", "-1"], "--max-seconds must be positive"),
                                            (["--methods", "ppo"], "invalid choice: 'ppo'")])
