@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.collectors import Collector
+from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.common import EnvBase
 from torchrl.trainers.algorithms.on_policy import OnPolicyTrainer
 from torchrl.trainers.trainers import DefaultOptimizationStepper, OptimizationStepper
@@ -29,6 +30,7 @@ from pg_ext.core.critics import uses_clipped_surrogate
 from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
 from .objectives import PGLoss, QVACLoss
+from .objectives._common import _flag, _unfinished_rows
 
 __all__ = ["PGTrainer", "QVACOptimizationStepper", "QVACTrainer"]
 
@@ -75,6 +77,59 @@ def _clip(params, clip_grad_norm: bool, clip_norm: float | None) -> float:
     return norm
 
 
+def _episode_horizon(env: EnvBase) -> int | None:
+    """The longest episode ``env`` runs: the smallest of its ``StepCounter`` s' ``max_steps``
+    (``make_batched_env`` and ``make_torchrl_env`` put one at the task's horizon) and its
+    gymnasium env's ``spec.max_episode_steps`` (a time limit); None where the env says neither."""
+    horizons = []
+    while isinstance(env, TransformedEnv):
+        transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
+        horizons += [t.max_steps for t in transforms if isinstance(t, StepCounter) and t.max_steps is not None]
+        env = env.base_env
+    gym_env = getattr(env, "_env", None)
+    for candidate in (gym_env, *(getattr(gym_env, "envs", None) or [])[:1]):
+        steps = getattr(getattr(candidate, "spec", None), "max_episode_steps", None)
+        if steps is not None:
+            horizons.append(steps)
+    return int(min(horizons)) if horizons else None
+
+
+def _check_whole_episode_batches(env: EnvBase, frames_per_batch: int, collector_options: Mapping[str, Any],
+                                 loss_name: str) -> None:
+    """ValueError, before the collector is built, where its batches cannot be whole episodes
+    (what :class:`~pg_ext.torchrl.PGLoss` needs): ``frames_per_batch`` must be a multiple of
+    num_envs x the env's horizon (exactly that with ``split_trajs=False``, one episode per
+    env's row), with ``reset_at_each_iter=True`` and without ``set_truncated``."""
+    fix = "or loss_kwargs={'allow_partial_trajectories': True} to train on cut episodes"
+    if collector_options.get("set_truncated"):
+        raise ValueError(f"PGTrainer.from_env: collector set_truncated=True marks the end of every batch as an episode "
+                         f"end, so {loss_name} could not tell an episode cut there from a whole one; leave it False, "
+                         f"{fix}")
+    if not collector_options["reset_at_each_iter"]:
+        raise ValueError(f"PGTrainer.from_env: reset_at_each_iter=False carries episodes over from one batch to the "
+                         f"next, so the batches' rows start and end mid-episode, and {loss_name} needs whole "
+                         f"episodes; leave reset_at_each_iter=True, pass collector_kwargs={{'trajs_per_batch': n}} "
+                         f"(whole episodes only), {fix}")
+    horizon = _episode_horizon(env)
+    if horizon is None:
+        return  # the env does not say; the loss refuses cut rows when they come
+    n_envs = max(1, int(env.batch_size.numel()))
+    per = n_envs * horizon
+    if frames_per_batch % per:
+        rounded = -(-frames_per_batch // per) * per
+        raise ValueError(
+            f"PGTrainer.from_env: frames_per_batch={frames_per_batch} cannot hold whole episodes: {loss_name} "
+            f"needs them, and {n_envs} env(s) with episodes of up to {horizon} steps (the env's StepCounter / "
+            f"time limit) fill whole episodes only in a multiple of {n_envs} x {horizon} = {per} frames (each "
+            f"env's row of {frames_per_batch // n_envs} steps would end mid-episode, and the update would see "
+            f"only the episodes' first steps); pass frames_per_batch={rounded}, {fix}")
+    if not collector_options["split_trajs"] and frames_per_batch != per:
+        raise ValueError(
+            f"PGTrainer.from_env: with split_trajs=False each env's row is one trajectory for {loss_name}, so "
+            f"frames_per_batch must be num_envs x the episode length, {n_envs} x {horizon} = {per}; got "
+            f"{frames_per_batch} (rows of several episodes); pass split_trajs=True or frames_per_batch={per}")
+
+
 class PGTrainer(OnPolicyTrainer):
     """REINFORCE with the chapter's baselines (:class:`~pg_ext.torchrl.PGLoss`, 8.3) as a TorchRL trainer.
 
@@ -88,6 +143,15 @@ class PGTrainer(OnPolicyTrainer):
     collector must deliver the layout :class:`~pg_ext.torchrl.PGLoss` documents;
     :meth:`from_env` sets that up. Other keyword arguments are the ``OnPolicyTrainer``'s
     (logger, progress bar, checkpointing, ``clip_norm``, telemetry, ...).
+
+    Whole episodes. Unless the loss has ``allow_partial_trajectories=True``, the trainer
+    drops, before the update, the rows whose episode the end of the batch cut (last valid
+    step without a ``("next", done)`` flag): with ``split_trajs=True`` and an env whose
+    episodes can terminate early (Hopper), each env's last episode of a batch is usually
+    cut there. This is what TorchRL's own ``Collector(trajs_per_batch=...,
+    reset_at_each_iter=True)`` does with the episodes a reset interrupts. Their steps are
+    counted in ``collected_frames`` (the env ran them) and in ``discarded_frames``. A
+    batch whose every row is cut goes to the loss as it is, which refuses it.
     """
 
     _algo_name = "PG"
@@ -104,6 +168,23 @@ class PGTrainer(OnPolicyTrainer):
         self.optimizer = optimizer
         self.optimization_stepper = DefaultOptimizationStepper()
         self.optimization_stepper.register(self)
+        self.discarded_frames = 0
+        if isinstance(loss_module, PGLoss) and not loss_module.allow_partial_trajectories:
+            self.register_op("process_optim_batch", self._whole_episodes)
+
+    def _whole_episodes(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch`` without its rows cut by the end of the batch (see the class docstring);
+        ``batch`` itself where no row is cut, every row is, or it has no rows (the loss
+        refuses a flat batch, naming the layout it needs)."""
+        keys = self.loss_module.tensor_keys
+        if batch.batch_dims < 2 or ("next", keys.done) not in batch.keys(True):
+            return batch
+        rows = batch.reshape(-1, batch.shape[-1])
+        cut = _unfinished_rows(rows, keys)
+        if not bool(cut.any()) or bool(cut.all()):
+            return batch
+        self.discarded_frames += int(_flag(rows, keys.mask, default=True)[cut].sum())
+        return rows[~cut]
 
     @classmethod
     def from_env(cls, env: EnvBase, *, actor: TensorDictModuleBase, critic: TensorDictModuleBase | None = None,
@@ -122,14 +203,25 @@ class PGTrainer(OnPolicyTrainer):
         whole episodes only when no episode ends early and ``frames_per_batch`` is
         num_envs x the episode length.
 
+        :class:`~pg_ext.torchrl.PGLoss` trains on whole episodes (a row cut by the end
+        of the batch is refused, or dropped by the trainer), so unless ``loss_kwargs``
+        sets ``allow_partial_trajectories=True`` (or ``collector_kwargs`` sets
+        ``trajs_per_batch``, TorchRL's collection of whole episodes), the batches are
+        checked here, before anything is collected: ``frames_per_batch`` must be a
+        multiple of num_envs x the env's horizon (its ``StepCounter``'s ``max_steps``, or
+        its gymnasium time limit; exactly num_envs x the horizon with
+        ``split_trajs=False``), with ``reset_at_each_iter=True`` and no
+        ``set_truncated``. ValueError otherwise, with the rounded-up ``frames_per_batch``:
+        a batch of 4000 frames from 8 envs of 1000-step episodes would train on the first
+        500 steps of every episode only.
+
         Args:
             env (EnvBase): the env (batched or not); the collector owns it and training closes it.
             actor (TensorDictModuleBase): a probabilistic actor (``ProbabilisticActor``).
             critic (TensorDictModuleBase, optional): v(x) for ``baseline="value"``.
             total_frames (int): env transitions to collect.
-            frames_per_batch (int): transitions per update; a multiple of num_envs x the
-                episode length keeps every trajectory whole (a trajectory cut by the end of
-                the batch is kept as a shorter one).
+            frames_per_batch (int): transitions per update, a multiple of num_envs x the
+                episode length (see above).
             baseline (str): :class:`~pg_ext.torchrl.PGLoss`'s baseline. Defaults to
                 :class:`~pg_ext.core.configs.PGConfig`'s, ``"optimal"``.
             learning_rate (float): Adam's step for the actor. Defaults to ``PGConfig``'s
@@ -164,6 +256,8 @@ class PGTrainer(OnPolicyTrainer):
         collector_options.setdefault("split_trajs", split_trajs)
         collector_options.setdefault("reset_at_each_iter", True)
         collector_options.setdefault("auto_register_policy_transforms", True)
+        if not loss.allow_partial_trajectories and collector_options.get("trajs_per_batch") is None:
+            _check_whole_episode_batches(env, frames_per_batch, collector_options, f"PGLoss(baseline={baseline!r})")
         collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames,
                               **collector_options)
         try:

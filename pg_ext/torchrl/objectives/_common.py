@@ -386,15 +386,32 @@ def _check_batch(td: TensorDictBase, entries: Sequence[_Entry], *, actor: nn.Mod
     _require_finite(td, read, valid, entries, loss_name)
 
 
+def _last_valid_steps(mask: torch.Tensor) -> torch.Tensor:
+    """True at the last valid step of each row of a ``(..., T)`` mask whose valid steps are a prefix."""
+    return mask & ~torch.cat([mask[..., 1:], torch.zeros_like(mask[..., :1])], dim=-1)
+
+
+def _unfinished_rows(td: TensorDictBase, keys) -> torch.Tensor:
+    """``td.shape[:-1]``: True where a row (time along the last batch dimension) has valid steps
+    and its last valid step carries no ``("next", done)`` flag -- the end of the batch cut its
+    episode. An episode that ended, terminated or truncated by the env's time limit
+    (``done = terminated | truncated``, TorchRL's convention), is whole."""
+    mask = _flag(td, keys.mask, default=True)
+    done = _flag(td.get("next"), keys.done)
+    return mask.any(-1) & ~(done & _last_valid_steps(mask)).any(-1)
+
+
 def _as_trajectories(tensordict: TensorDictBase, keys, *, loss_name: str, whole_episodes: bool,
                      allow_partial: bool = True) -> tuple[TensorDictBase, torch.Tensor]:
     """The batch as rows of consecutive steps, shape ``(n, T)``, and the valid-step mask ``(n, T)``.
 
     Time must be the last batch dimension. Leading dimensions are flattened into rows.
     ``whole_episodes``: each row must be one trajectory -- no episode ends before the
-    last valid step of its row; with ``allow_partial=False`` it must also start at the
-    beginning of an episode (step count 0, when a step counter is present). Raises
-    :class:`TrajectoryLayoutError` naming what is wrong and how to get the layout.
+    last valid step of its row; with ``allow_partial=False`` it must also be a whole
+    episode: start at the beginning of one (step count 0, when a step counter is present)
+    and end with its end (a ``("next", done)`` flag on its last valid step, not the cut
+    of the batch's end). Raises :class:`TrajectoryLayoutError` naming what is wrong and
+    how to get the layout.
     """
     how = ("collect with a batched env (one row per env, reset_at_each_iter=True and frames_per_batch a "
            "multiple of num_envs x the episode length), or with Collector(..., split_trajs=True), which pads "
@@ -429,8 +446,7 @@ def _as_trajectories(tensordict: TensorDictBase, keys, *, loss_name: str, whole_
                 f"{int(count[i, k])} to {int(count[i, k + 1])} at position {k} without an episode end "
                 f"(a shuffled or sub-sampled batch?); the last batch dimension must be time: {how}")
     if whole_episodes:
-        last_valid = mask & ~torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
-        inner_end = done & mask & ~last_valid
+        inner_end = done & mask & ~_last_valid_steps(mask)
         if bool(inner_end.any()):
             i, k = (int(v) for v in torch.nonzero(inner_end)[0])
             raise TrajectoryLayoutError(
@@ -443,6 +459,19 @@ def _as_trajectories(tensordict: TensorDictBase, keys, *, loss_name: str, whole_
                 raise TrajectoryLayoutError(
                     f"{loss_name}: row {i} starts in the middle of an episode ({_key_str(keys.step_count)!r} = "
                     f"{int(count[i, 0])}); pass allow_partial_trajectories=True to accept such rows, or {how}")
+        cut = _unfinished_rows(td, keys) if not allow_partial else None
+        if cut is not None and bool(cut.any()):
+            i = int(torch.nonzero(cut)[0])
+            k = int(mask[i].sum()) - 1
+            raise TrajectoryLayoutError(
+                f"{loss_name} needs whole episodes; row {i} ends at step {k} without an episode end "
+                f"({_key_str(_next(keys.done))!r} is False there): the end of the batch cut the episode, so its "
+                f"return (8.8) and reward-to-go (8.12) miss the rest of the episode's rewards (and the baseline "
+                f"pooled over the rows with them). Collect frames_per_batch a multiple of num_envs x the env's "
+                f"maximum episode length with reset_at_each_iter=True (PGTrainer.from_env checks this, and "
+                f"PGTrainer drops the episodes an early termination leaves cut at the batch's end), or "
+                f"Collector(..., trajs_per_batch=n), which yields whole episodes only; pass "
+                f"allow_partial_trajectories=True to accept cut rows")
     return td, mask
 
 

@@ -51,9 +51,19 @@ class PGLoss(_ChapterLoss):
     :class:`~torchrl.envs.StepCounter`, when present) raises
     :class:`TrajectoryLayoutError`. This holds for every baseline (the returns are sums
     along rows), and matters most for ``"optimal"``, whose per-parameter baseline is
-    built from per-trajectory scores g(tau). Rows that start mid-episode (step count not 0)
-    are rejected unless ``allow_partial_trajectories=True``; rows cut by the end of the
-    batch are accepted (a trajectory truncated there).
+    built from per-trajectory scores g(tau).
+
+    Every row must also be a *whole* episode, whatever the baseline and form: none of the
+    estimators bootstraps where a row stops, so a row cut by the end of the batch (its last
+    valid step has no ``("next", done)`` flag) would enter with a partial return R(tau)
+    (8.8) and partial reward-to-go sums (8.12), and with ``"mean"``/``"optimal"`` bias the
+    baseline every row shares. Such a row, and a row that starts mid-episode (step count
+    not 0), raise :class:`TrajectoryLayoutError` unless ``allow_partial_trajectories=True``.
+    An episode truncated by the env's time limit is whole (TorchRL marks it ``truncated``
+    and ``done``); a collector's ``set_truncated=True`` marks the batch's own cut the same
+    way, so it must not be used to collect for this loss. :class:`~pg_ext.torchrl.PGTrainer`
+    checks ``frames_per_batch`` against the env's horizon at construction and drops the
+    episodes an early termination leaves cut at the end of a batch.
 
     Bad batches are refused before any math, as :class:`QVACLoss` refuses them: a missing
     entry (the action, ``("next", reward)``, ``("next", done)``; with a critic also its
@@ -88,7 +98,9 @@ class PGLoss(_ChapterLoss):
             Defaults to ``False`` (every step weighs alike, the usual practice).
         value_coeff (float): weight of ``loss_value``.
         td_target (str): ``"semi_gradient"`` (default) or ``"residual"`` TD target for v.
-        allow_partial_trajectories (bool): accept rows that start mid-episode.
+        allow_partial_trajectories (bool): accept rows that are not whole episodes: rows that
+            start mid-episode or end where the batch ends, before their episode does (their
+            returns are then partial sums). Defaults to ``False``.
         entropy_coeff (float): weight of an entropy bonus, ``loss_entropy`` = -entropy_coeff x
             the policy's mean entropy over the valid steps (TorchRL's ``entropy_coeff``, SB3's
             ``ent_coef``; not in the chapter's estimate). Defaults to 0 (no ``loss_entropy``).
