@@ -50,6 +50,11 @@ from .jobs import (
     representable,
 )
 
+#: Envs a worker steps together, by default: a pool step's batched work (policy, state sums,
+#: normalisation) is shared by that many env steps; 8 ran HalfCheetah 7% faster than 4 and as
+#: fast as 16 (``python -m benchmarks.throughput --n-envs N``). Results do not depend on it.
+ENVS_PER_WORKER = 8
+
 # ------------------------------------------------------------------------------------
 # The in-process pool: the hot loop
 # ------------------------------------------------------------------------------------
@@ -568,7 +573,7 @@ class ProcessPoolEvaluator:
         whose env has other spaces is refused at start-up, naming what differs
     """
 
-    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
+    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = ENVS_PER_WORKER, task: str | None = None,
                  retry: bool = False, start_method: str = "spawn", timeout: float | None = None,
                  startup_timeout: float = 300.0, spaces: tuple | None = None):
         import multiprocessing as mp

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluators import check_worker_spaces
+from .evaluators import ENVS_PER_WORKER, check_worker_spaces
 from .population import (
     EvaluationError,
     JobResult,
@@ -192,7 +192,8 @@ class RayEvaluator:
     time); :attr:`bytes_sent` and :attr:`bytes_received` add them up over the evaluator's life.
     """
 
-    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = 8, task: str | None = None,
+    def __init__(self, env_spec, head, n_workers: int = 2, envs_per_worker: int = ENVS_PER_WORKER,
+                 task: str | None = None,
                  retry: bool = True, address: str | None = None, timeout: float | None = None,
                  spaces: tuple | None = None, startup_timeout: float = 300.0, num_cpus: float = 1.0,
                  ray_init_kwargs: dict[str, Any] | None = None):

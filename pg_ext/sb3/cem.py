@@ -10,6 +10,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from pg_ext.core.evaluators import ENVS_PER_WORKER
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.search import extra_noise_schedule
 from pg_ext.core.searchers import CEMConfig, CEMSearcher
@@ -135,7 +136,7 @@ class CEM(PopulationAlgorithm):
         reward_offset: float = CEMConfig.reward_offset,
         # SB3's side: how the populations are evaluated
         n_workers: int = 1,
-        envs_per_worker: int = 4,
+        envs_per_worker: int = ENVS_PER_WORKER,
         worker_env: str | Callable[[], gym.Env] | None = None,
         worker_timeout: float | None = None,
         backend: str = "local",

@@ -9,6 +9,7 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
+from pg_ext.core.evaluators import ENVS_PER_WORKER
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
 
@@ -173,7 +174,7 @@ class LSRS(PopulationAlgorithm):
         reward_offset: float = LSRSConfig.reward_offset,
         # SB3's side: how the populations are evaluated
         n_workers: int = 1,
-        envs_per_worker: int = 4,
+        envs_per_worker: int = ENVS_PER_WORKER,
         worker_env: str | Callable[[], gym.Env] | None = None,
         worker_timeout: float | None = None,
         backend: str = "local",

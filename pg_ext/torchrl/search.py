@@ -78,6 +78,7 @@ from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.libs.gym import GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from pg_ext.core.evaluators import ENVS_PER_WORKER
 from pg_ext.core.jobs import FLOAT32_MAX, describe_reward, representable
 from pg_ext.core.population import (
     EpisodeAccumulator,
@@ -666,7 +667,7 @@ class _PopulationSearch:
 
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, seed: int, observation_key: NestedKey,
                  max_episode_steps: int | None, zero_policy: bool, logger, log_interval: int, progress_bar: bool,
-                 task: str | None, backend: str = "local", n_workers: int = 1, envs_per_worker: int = 4,
+                 task: str | None, backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER,
                  worker_env=None, worker_timeout: float | None = None, ray_address: str | None = None):
         name = type(self).__name__
         if not isinstance(policy, TensorDictModuleBase):
@@ -1107,7 +1108,7 @@ class LSRS(_PopulationSearch):
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
                  logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None,
                  # where the population is evaluated (see _EVALUATION_OPTIONS)
-                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = 4, worker_env=None,
+                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER, worker_env=None,
                  worker_timeout: float | None = None, ray_address: str | None = None):
         self._init_search(locals())
 
@@ -1161,6 +1162,6 @@ class CEM(_PopulationSearch):
                  seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
                  logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None,
                  # where the population is evaluated (see _EVALUATION_OPTIONS)
-                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = 4, worker_env=None,
+                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER, worker_env=None,
                  worker_timeout: float | None = None, ray_address: str | None = None):
         self._init_search(locals())
