@@ -2,7 +2,9 @@
 
     python -m benchmarks.time_to_threshold [--tasks mujoco/HalfCheetah-v5 mujoco/Hopper-v5]
         [--methods lsrs cem] [--threshold 3000] [--seeds 5] [--workers 2]
-        [--max-steps 3000000] [--max-seconds S] [--eval-every 128000] [--anchors] [--json PATH]
+        [--max-steps 3000000] [--max-seconds S] [--eval-every 128000] [--anchors]
+        [--set KEY=VALUE ...] [--json PATH]
+    python -m benchmarks.time_to_threshold --compare RUNS.json ...   # earlier runs side by side
 
 The protocol: for each task, method and seed s, ``pg_ext.sb3.LSRS("LinearPolicy", task,
 n_workers=..., seed=s, **settings)`` (or ``CEM``) learns, the env given as its task id so
@@ -536,7 +538,15 @@ def _progress(record: RunRecord) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> list[RunRecord]:
-    """Run the protocol, print the tables; return the records."""
+    """Run the protocol, print the tables; return the records. ``--compare FILE...``: only the table of
+    earlier ``--json`` files side by side (:func:`compare_table`)."""
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv and argv[0] == "--compare":
+        if len(argv) < 2:
+            raise SystemExit("--compare needs one or more --json files of earlier runs")
+        print(compare_table([Path(p) for p in argv[1:]]))
+        return []
     args = parse_args(argv)
     import torch
 
@@ -585,6 +595,39 @@ def main(argv: Sequence[str] | None = None) -> list[RunRecord]:
         print(table(group))
     sys.stdout.flush()
     return records
+
+
+def load_records(path: Path) -> tuple[list[RunRecord], dict[str, Any]]:
+    """The records a ``--json`` file holds, and the settings its runs replaced (``--set``)."""
+    data = json.loads(Path(path).read_text())
+    records = []
+    for raw in data["records"]:
+        raw = dict(raw)
+        raw["curve"] = [Evaluation(**e) for e in raw.get("curve", [])]
+        records.append(RunRecord(**raw))
+    return records, dict(data.get("arguments", {}).get("overrides") or {})
+
+
+def compare_table(paths: Sequence[Path]) -> str:
+    """One row per (task, method, settings replaced) across ``--json`` files: the seeds that reached the
+    threshold, each seed's steps to it and their censored median. Steps only: they are the same for a
+    seed on any machine and any number of workers, where seconds depend on how busy the machine was.
+    Files holding other seeds of the same variant (a protocol split over several runs) are pooled."""
+    groups: dict[tuple[str, str, str], dict[int, RunRecord]] = {}
+    for path in paths:
+        records, overrides = load_records(path)
+        label = ", ".join(f"{k}={v!r}" for k, v in sorted(overrides.items())) or "(the YAML's settings)"
+        for r in records:
+            groups.setdefault((r.task, r.method, label), {})[r.seed] = r
+    lines = ["| task | method | settings replaced | reached | steps to the threshold per seed | median steps |",
+             "|---|---|---|---:|---|---:|"]
+    for (task, method, label), by_seed in groups.items():
+        runs = [by_seed[s] for s in sorted(by_seed)]
+        per_seed = ", ".join(f"{r.seed}: {_fmt_steps(r.steps)}" if r.reached else f"{r.seed}: -" for r in runs)
+        steps = median_time(runs, "steps")
+        lines.append(f"| {task} | {method} | {label} | {sum(r.reached for r in runs)} of {len(runs)} | {per_seed} | "
+                     + ("not reached" if math.isinf(steps) else f"{steps:,.0f}") + " |")
+    return "\n".join(lines)
 
 
 def _write_json(path: Path, records: Sequence[RunRecord], info: dict[str, Any], args: argparse.Namespace) -> None:

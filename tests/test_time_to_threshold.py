@@ -210,6 +210,25 @@ def test_set_replaces_a_setting_of_every_run_and_the_record_says_so():
     assert record.settings["step_size"] == ttt.hyperparameters("sb3/LSRS", PENDULUM)["step_size"]  # the rest stays
 
 
+def test_compare_puts_earlier_runs_side_by_side_in_steps(tmp_path, capsys):
+    plain, varied = tmp_path / "plain.json", tmp_path / "varied.json"
+    common = ["--tasks", PENDULUM, "--methods", "lsrs", "--threshold", "-1000", "--seeds", "2", "--eval-every", "4000",
+              "--max-steps", "8000", "--workers", "1"]
+    first = ttt.main([*common, "--json", str(plain)])
+    second = ttt.main([*common, "--set", "observation_statistics=episode", "--json", str(varied)])
+    capsys.readouterr()
+    assert ttt.main(["--compare", str(plain), str(varied)]) == []
+    rows = capsys.readouterr().out.strip().splitlines()
+    assert rows[0].startswith("| task | method | settings replaced | reached |") and len(rows) == 4
+    assert "(the YAML's settings)" in rows[2] and "observation_statistics='episode'" in rows[3]
+    for row, records in zip(rows[2:], (first, second)):
+        assert f"| {sum(r.reached for r in records)} of 2 |" in row
+        median = ttt.median_time(records, "steps")
+        assert row.endswith(" not reached |" if median == float("inf") else f" {median:,.0f} |")
+    with pytest.raises(SystemExit, match="--compare needs"):
+        ttt.main(["--compare"])
+
+
 @pytest.mark.parametrize("args, message", [(["--set", "n_top"], "--set takes KEY=VALUE"),
                                            (["--set", "2x=1"], "--set takes KEY=VALUE"),
                                            (["--seeds", "0"], "--seeds must be positive"),
