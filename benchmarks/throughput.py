@@ -40,23 +40,31 @@ def limit_steps_per_second(make_env, steps: int, seed: int = 0) -> float:
     return steps / elapsed
 
 
-def _limit_in_a_process(task_id: str, steps: int) -> float:
+def _limit_in_a_process(task_id: str, steps: int, start, rates) -> None:
     import gymnasium as gym
 
     from pg_ext.envs import get_task, make_gym_env
 
     spec = get_task(task_id)
-    return limit_steps_per_second(lambda: gym.make(spec.gym_id) if spec.source != "dmc" else make_gym_env(task_id),
-                                  steps)
+    env = gym.make(spec.gym_id) if spec.source != "dmc" else make_gym_env(task_id)
+    start.wait()  # every process built its env: they step at the same time
+    rates.put(limit_steps_per_second(lambda: env, steps))
 
 
 def parallel_limit(task_id: str, steps: int, n_processes: int) -> float:
     """The limit on ``n_processes`` cores at once: that many processes stepping alone, their rates summed
-    (what the cores deliver together, shared caches and clocks included)."""
+    (what the cores deliver together, shared caches and clocks included); they start together."""
     import multiprocessing as mp
 
-    with mp.get_context("spawn").Pool(n_processes) as pool:
-        return float(sum(pool.starmap(_limit_in_a_process, [(task_id, steps)] * n_processes)))
+    ctx = mp.get_context("spawn")
+    start, rates = ctx.Barrier(n_processes), ctx.Queue()
+    procs = [ctx.Process(target=_limit_in_a_process, args=(task_id, steps, start, rates)) for _ in range(n_processes)]
+    for proc in procs:
+        proc.start()
+    total = sum(rates.get(timeout=600) for _ in procs)
+    for proc in procs:
+        proc.join()
+    return float(total)
 
 
 def population(head, n_directions: int, seed: int = 0):
@@ -84,7 +92,9 @@ def step_time_breakdown(task_id: str, head, pop, n_envs: int, replay_steps: int 
     peeled as a worker does), split into the simulator's ``step`` inside the loop and the loop's
     own work (batched policy, state sums, bookkeeping); and the same actions replayed on one env
     in a bare loop, and random actions there (the limit's controls): the policy's actions and
-    stepping many envs in turn change what a MuJoCo step costs, apart from any overhead of ours."""
+    stepping many envs in turn change what a MuJoCo step costs, apart from any overhead of ours.
+    The timing wrapper's own cost (a call, two clock reads, a copy of the action) lands in "the
+    loop's own work", so that part is an upper bound."""
     from pg_ext.core.evaluators import evaluate_jobs, stepping_view
     from pg_ext.core.jobs import make_jobs
     from pg_ext.envs import make_gym_env

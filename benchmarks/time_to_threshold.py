@@ -513,18 +513,29 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
+#: what the protocol itself sets: its own options say these, --set may not
+_PROTOCOL_KEYS = ("seed", "n_workers", "envs_per_worker", "env", "policy")
+
+
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``["n_top=8", "update='least_squares'"]`` -> ``{"n_top": 8, "update": "least_squares"}``; a bare word is a string."""
+    """``["n_top=8", "update='least_squares'"]`` -> ``{"n_top": 8, "update": "least_squares"}``; a bare word
+    is a string, ``dict(...)`` a dict (as the zoo writes keyword sets)."""
     overrides: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
-        if not sep or not key.strip().isidentifier():
+        key = key.strip()
+        if not sep or not key.isidentifier():
             raise ValueError(f"--set takes KEY=VALUE with KEY a keyword argument's name; got {item!r}")
+        if key in _PROTOCOL_KEYS:
+            raise ValueError(f"--set {key}=...: the protocol sets {key} (use --seeds/--first-seed, --workers, "
+                             "--envs-per-worker, --tasks)")
         try:
-            value = ast.literal_eval(text)
+            value = _literal(ast.parse(text.strip(), mode="eval").body)
         except (ValueError, SyntaxError):
-            value = text  # update=least_squares: a string without quotes
-        overrides[key.strip()] = value
+            if not text.strip().isidentifier():
+                raise ValueError(f"--set {key}={text!r}: not a Python literal") from None
+            value = text.strip()  # update=least_squares: a string without quotes
+        overrides[key] = value
     return overrides
 
 
@@ -612,20 +623,28 @@ def compare_table(paths: Sequence[Path]) -> str:
     """One row per (task, method, settings replaced) across ``--json`` files: the seeds that reached the
     threshold, each seed's steps to it and their censored median. Steps only: they are the same for a
     seed on any machine and any number of workers, where seconds depend on how busy the machine was.
-    Files holding other seeds of the same variant (a protocol split over several runs) are pooled."""
-    groups: dict[tuple[str, str, str], dict[int, RunRecord]] = {}
+    Files holding other seeds of the same variant (a protocol split over several runs) are pooled;
+    rows go by task, then by how many settings they replace."""
+    groups: dict[tuple[str, str, int, str, float], dict[int, RunRecord]] = {}
     for path in paths:
         records, overrides = load_records(path)
         label = ", ".join(f"{k}={v!r}" for k, v in sorted(overrides.items())) or "(the YAML's settings)"
         for r in records:
-            groups.setdefault((r.task, r.method, label), {})[r.seed] = r
-    lines = ["| task | method | settings replaced | reached | steps to the threshold per seed | median steps |",
-             "|---|---|---|---:|---|---:|"]
-    for (task, method, label), by_seed in groups.items():
+            if r.method not in {cls for _, cls in METHODS.values()}:
+                continue  # an anchor: --set did not reach it
+            key = (r.task, r.method, len(overrides), label, r.threshold)
+            if r.seed in groups.get(key, {}):
+                raise ValueError(f"{path}: seed {r.seed} of {r.task} {r.method} ({label}) is in an earlier file too")
+            groups.setdefault(key, {})[r.seed] = r
+    lines = ["| task | method | settings replaced | threshold | reached | steps to the threshold per seed | median steps |",
+             "|---|---|---|---:|---:|---|---:|"]
+    # per task, the fewest settings replaced first
+    for (task, method, _, label, threshold), by_seed in sorted(groups.items(), key=lambda item: item[0]):
         runs = [by_seed[s] for s in sorted(by_seed)]
         per_seed = ", ".join(f"{r.seed}: {_fmt_steps(r.steps)}" if r.reached else f"{r.seed}: -" for r in runs)
         steps = median_time(runs, "steps")
-        lines.append(f"| {task} | {method} | {label} | {sum(r.reached for r in runs)} of {len(runs)} | {per_seed} | "
+        lines.append(f"| {task} | {method} | {label} | {_fmt_threshold(threshold)} | "
+                     f"{sum(r.reached for r in runs)} of {len(runs)} | {per_seed} | "
                      + ("not reached" if math.isinf(steps) else f"{steps:,.0f}") + " |")
     return "\n".join(lines)
 

@@ -96,3 +96,22 @@ def test_every_sb3_path_runs_it_and_the_seeded_ones_agree():
     per_episode_vec = theta("episode", **vec_env)
     vec_env["env"] = make_vec_env("classic/Pendulum-v1", n_envs=2, seed=0)
     assert not np.allclose(per_episode_vec, theta("iteration", **vec_env))
+
+
+def test_a_setting_changed_at_load_is_the_one_the_search_runs(tmp_path):
+    from pg_ext.sb3 import LSRS
+
+    model = LSRS("LinearPolicy", "classic/Pendulum-v1", n_directions=2, seed=0).learn(800)
+    model.save(tmp_path / "m.zip")
+    loaded = LSRS.load(tmp_path / "m.zip", env="classic/Pendulum-v1", observation_statistics="episode")
+    loaded.learn(800, reset_num_timesteps=False)
+    assert loaded.searcher.config.observation_statistics == "episode"
+    assert loaded.searcher.normalizer().per_episode
+    loaded.normalize_observations = False  # an attribute changed after load applies too
+    loaded.learn(800, reset_num_timesteps=False)
+    assert loaded.searcher.normalizer() is None
+
+
+def test_a_per_episode_normalizer_needs_the_fixed_statistics():
+    with pytest.raises(ValueError, match="needs the fixed statistics' var"):
+        Normalizer(np.zeros(2), np.ones(2), per_episode=True)

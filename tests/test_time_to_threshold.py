@@ -219,7 +219,7 @@ def test_compare_puts_earlier_runs_side_by_side_in_steps(tmp_path, capsys):
     capsys.readouterr()
     assert ttt.main(["--compare", str(plain), str(varied)]) == []
     rows = capsys.readouterr().out.strip().splitlines()
-    assert rows[0].startswith("| task | method | settings replaced | reached |") and len(rows) == 4
+    assert rows[0].startswith("| task | method | settings replaced | threshold | reached |") and len(rows) == 4
     assert "(the YAML's settings)" in rows[2] and "observation_statistics='episode'" in rows[3]
     for row, records in zip(rows[2:], (first, second)):
         assert f"| {sum(r.reached for r in records)} of 2 |" in row
@@ -230,6 +230,8 @@ def test_compare_puts_earlier_runs_side_by_side_in_steps(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, message", [(["--set", "n_top"], "--set takes KEY=VALUE"),
+                                           (["--set", "seed=3"], "the protocol sets seed"),
+                                           (["--set", "noise_std=0.0 3"], "not a Python literal"),
                                            (["--set", "2x=1"], "--set takes KEY=VALUE"),
                                            (["--seeds", "0"], "--seeds must be positive"),
                                            (["--eval-every", "0"], "--eval-every must be positive"),

@@ -228,7 +228,9 @@ def test_the_trainer_drops_the_rows_cut_by_the_end_of_the_batch(pendulum):
     whole = _create_seq_mock_data()
     assert trainer._process_optim_batch_hook(whole) is whole  # nothing cut: the batch itself
     td = _create_seq_mock_data(cut=[1, 4])
-    kept = trainer._process_optim_batch_hook(td)
+    assert trainer._process_batch_hook(td) is td  # once per collected batch: counts the cut rows' frames
+    for _ in range(3):  # every optimisation step (epochs, steps per batch) drops them, none counts them again
+        kept = trainer._process_optim_batch_hook(td)
     assert kept.batch_size == (3, 8) and trainer.discarded_frames == 4 + 2
     assert torch.equal(kept["observation"], td["observation"][[0, 2, 3]])
     everything_cut = _create_seq_mock_data(cut=range(5))

@@ -256,6 +256,10 @@ class SteppingView:
 _BOOKKEEPING_WRAPPER_NAMES = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
 
 
+def _gymnasiums_own(env, names: tuple[str, ...]) -> bool:
+    return type(env).__name__ in names and type(env).__module__.startswith("gymnasium.")
+
+
 def stepping_view(env) -> SteppingView:
     """Peel, from the outside in, the wrappers whose work :class:`SteppingView` does itself.
 
@@ -267,10 +271,11 @@ def stepping_view(env) -> SteppingView:
     import gymnasium as gym
 
     whole, dtype, time_limit = env, None, None
-    if isinstance(env, gym.wrappers.DtypeObservation) and isinstance(env.observation_space, gym.spaces.Box):
+    # gymnasium's own class only (by name and module, as below: a subclass may do more than the cast)
+    if _gymnasiums_own(env, ("DtypeObservation",)) and isinstance(env.observation_space, gym.spaces.Box):
         dtype, env = env.observation_space.dtype.type, env.env
     while isinstance(env, gym.Wrapper):
-        if type(env).__name__ not in _BOOKKEEPING_WRAPPER_NAMES or not type(env).__module__.startswith("gymnasium."):
+        if not _gymnasiums_own(env, _BOOKKEEPING_WRAPPER_NAMES):
             return SteppingView(whole)
         if type(env).__name__ == "TimeLimit":
             limit = int(env._max_episode_steps)

@@ -433,6 +433,10 @@ class Normalizer:
     per_episode: bool = False
     std_floor: float = 1e-8
 
+    def __post_init__(self) -> None:
+        if self.per_episode and self.var is None:
+            raise ValueError("a per-episode Normalizer needs the fixed statistics' var and count (Normalizer.from_stats)")
+
     @classmethod
     def from_stats(cls, stats: RunningObservationStats, per_episode: bool = False) -> Normalizer:
         return cls(stats.mean.copy(), stats.std.copy(), stats.count, stats.var.copy(), per_episode, stats.std_floor)

@@ -43,18 +43,19 @@ def common_episode_seeds(seed: int, iteration: int, n_directions: int, episodes:
 
 
 class _ObservationNormalization:
-    """ARS V2's state normalisation: statistics of every state visited so far, frozen per iteration."""
+    """ARS V2's state normalisation: statistics of every state visited so far, applied as the
+    searcher's config says (read at every use, so a config changed after load applies)."""
 
-    def __init__(self, obs_dim: int, enabled: bool, per_episode: bool = False):
-        self.enabled = enabled
-        self.per_episode = per_episode
+    def __init__(self, obs_dim: int):
         self.stats = RunningObservationStats(obs_dim)
 
-    def normalizer(self) -> Normalizer | None:
-        return Normalizer.from_stats(self.stats, self.per_episode) if self.enabled else None
+    def normalizer(self, config: _RolloutConfig) -> Normalizer | None:
+        if not config.normalize_observations:
+            return None
+        return Normalizer.from_stats(self.stats, per_episode=config.observation_statistics == "episode")
 
-    def absorb(self, result: PopulationResult) -> None:
-        if self.enabled:
+    def absorb(self, result: PopulationResult, config: _RolloutConfig) -> None:
+        if config.normalize_observations:
             self.stats = self.stats.merge(result.obs_stats)
 
 
@@ -66,13 +67,12 @@ class _Searcher:
         self.config = config
         self.seed = int(seed)
         self.iteration = 0
-        self.obs_norm = _ObservationNormalization(obs_dim, config.normalize_observations,
-                                                  config.observation_statistics == "episode")
+        self.obs_norm = _ObservationNormalization(obs_dim)
         self._asked: Population | None = None
 
     def normalizer(self) -> Normalizer | None:
-        """The frozen observation statistics the policies of this iteration see."""
-        return self.obs_norm.normalizer()
+        """The observation statistics the policies of this iteration see (None: not normalised)."""
+        return self.obs_norm.normalizer(self.config)
 
 
 @dataclass
@@ -254,7 +254,7 @@ class LSRSSearcher(_Searcher):
             )
         step = self.config.step_size * self.gradient(result.returns, result.diverged)
         self.theta = self.theta + step
-        self.obs_norm.absorb(result)
+        self.obs_norm.absorb(result, self.config)
         self.iteration += 1
         self._asked = None
         return {
@@ -277,8 +277,6 @@ class LSRSSearcher(_Searcher):
         self.iteration = int(state["iteration"])
         self.seed = int(state["seed"])
         self.config = LSRSConfig(**state["config"])
-        self.obs_norm.enabled = self.config.normalize_observations
-        self.obs_norm.per_episode = self.config.observation_statistics == "episode"
         self.obs_norm.stats.load_state_dict(state["obs_stats"])
 
 
@@ -422,7 +420,7 @@ class CEMSearcher(_Searcher):
             mean, std = cem_elite_update(population.parameters(), ranked, float(cfg.elite), z)
             self.std = smoothed_update(self.std, std, cfg.learning_rate)
         self.mean = smoothed_update(self.mean, mean, cfg.learning_rate)
-        self.obs_norm.absorb(result)
+        self.obs_norm.absorb(result, self.config)
         self.iteration += 1
         return {**_return_summary(result), "std_mean": float(self.std.mean())}
 
@@ -439,6 +437,4 @@ class CEMSearcher(_Searcher):
         self.mean, self.std = mean.copy(), np.asarray(state["std"], dtype=np.float64).copy()
         self.iteration, self.seed = int(state["iteration"]), int(state["seed"])
         self.config = CEMConfig(**state["config"])
-        self.obs_norm.enabled = self.config.normalize_observations
-        self.obs_norm.per_episode = self.config.observation_statistics == "episode"
         self.obs_norm.stats.load_state_dict(state["obs_stats"])

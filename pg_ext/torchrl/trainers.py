@@ -30,7 +30,7 @@ from pg_ext.core.critics import uses_clipped_surrogate
 from pg_ext.core.validation import validate_pg_hyperparameters, validate_qvac_hyperparameters
 
 from .objectives import PGLoss, QVACLoss
-from .objectives._common import _flag, _unfinished_rows
+from .objectives._common import _flag, _next, _unfinished_rows
 
 __all__ = ["PGTrainer", "QVACOptimizationStepper", "QVACTrainer"]
 
@@ -151,7 +151,10 @@ class PGTrainer(OnPolicyTrainer):
     cut there. This is what TorchRL's own ``Collector(trajs_per_batch=...,
     reset_at_each_iter=True)`` does with the episodes a reset interrupts. Their steps are
     counted in ``collected_frames`` (the env ran them) and in ``discarded_frames``. A
-    batch whose every row is cut goes to the loss as it is, which refuses it.
+    batch whose every row is cut goes to the loss as it is, which refuses it. Dropping them
+    leans the sample towards short episodes (a long one is likelier to be the one running
+    when the batch ends): the first episode of each env's row is unbiased, later ones are
+    kept only if they end in time.
     """
 
     _algo_name = "PG"
@@ -170,21 +173,31 @@ class PGTrainer(OnPolicyTrainer):
         self.optimization_stepper.register(self)
         self.discarded_frames = 0
         if isinstance(loss_module, PGLoss) and not loss_module.allow_partial_trajectories:
+            # counted once per collected batch; dropped at every optimisation step (epochs, steps per batch)
+            self.register_op("batch_process", self._count_cut_frames)
             self.register_op("process_optim_batch", self._whole_episodes)
 
-    def _whole_episodes(self, batch: TensorDictBase) -> TensorDictBase:
-        """``batch`` without its rows cut by the end of the batch (see the class docstring);
-        ``batch`` itself where no row is cut, every row is, or it has no rows (the loss
-        refuses a flat batch, naming the layout it needs)."""
+    def _cut_rows(self, batch: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor] | None:
+        """The batch as rows and which of them the end of the batch cut; None where nothing is dropped:
+        no row is cut, every row is, or it has no rows (the loss refuses a flat batch, naming the layout it needs)."""
         keys = self.loss_module.tensor_keys
-        if batch.batch_dims < 2 or ("next", keys.done) not in batch.keys(True):
-            return batch
+        if batch.batch_dims < 2 or _next(keys.done) not in batch.keys(True):
+            return None
         rows = batch.reshape(-1, batch.shape[-1])
         cut = _unfinished_rows(rows, keys)
-        if not bool(cut.any()) or bool(cut.all()):
-            return batch
-        self.discarded_frames += int(_flag(rows, keys.mask, default=True)[cut].sum())
-        return rows[~cut]
+        return None if not bool(cut.any()) or bool(cut.all()) else (rows, cut)
+
+    def _count_cut_frames(self, batch: TensorDictBase) -> TensorDictBase:
+        found = self._cut_rows(batch)
+        if found is not None:
+            rows, cut = found
+            self.discarded_frames += int(_flag(rows, self.loss_module.tensor_keys.mask, default=True)[cut].sum())
+        return batch
+
+    def _whole_episodes(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch`` without its rows cut by the end of the batch (see the class docstring)."""
+        found = self._cut_rows(batch)
+        return batch if found is None else found[0][~found[1]]
 
     @classmethod
     def from_env(cls, env: EnvBase, *, actor: TensorDictModuleBase, critic: TensorDictModuleBase | None = None,
