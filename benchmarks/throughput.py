@@ -24,20 +24,25 @@ import time
 import numpy as np
 
 
-def limit_steps_per_second(make_env, steps: int, seed: int = 0) -> float:
-    """env.step with actions drawn before the clock starts (sampling costs a third of a step)."""
-    env = make_env()
+def seconds_per_step(env, actions, seed: int = 0) -> float:
+    """Wall seconds per ``env.step`` over ``actions`` (given, so nothing but stepping is timed), resetting at episode ends."""
     env.reset(seed=seed)
-    env.action_space.seed(seed)
-    actions = [env.action_space.sample() for _ in range(steps)]
     start = time.perf_counter()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    elapsed = time.perf_counter() - start
+    return (time.perf_counter() - start) / len(actions)
+
+
+def limit_steps_per_second(make_env, steps: int, seed: int = 0) -> float:
+    """env.step with actions drawn before the clock starts (sampling costs a third of a step)."""
+    env = make_env()
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    rate = 1.0 / seconds_per_step(env, actions, seed)
     env.close()
-    return steps / elapsed
+    return rate
 
 
 def _limit_in_a_process(task_id: str, steps: int, start, rates) -> None:
@@ -120,23 +125,13 @@ def step_time_breakdown(task_id: str, head, pop, n_envs: int, replay_steps: int 
     total = time.perf_counter() - start
     steps = sum(r.length for r in results)
     bare = stepping_view(make_gym_env(task_id)).env
-
-    def replay(actions) -> float:
-        bare.reset(seed=0)
-        start = time.perf_counter()
-        for action in actions:
-            _, _, terminated, truncated, _ = bare.step(action)
-            if terminated or truncated:
-                bare.reset()
-        return (time.perf_counter() - start) / len(actions) * 1e6
-
     rng = np.random.default_rng(0)
     random_actions = rng.uniform(bare.action_space.low, bare.action_space.high,
                                  (replay_steps, *bare.action_space.shape))
     return {"loop": total / steps * 1e6, "env.step in the loop": inside[0] / steps * 1e6,
             "loop's own work": (total - inside[0]) / steps * 1e6,
-            "the loop's actions replayed on one env": replay(taken[:replay_steps]),
-            "random actions on one env": replay(random_actions)}
+            "the loop's actions replayed on one env": seconds_per_step(bare, taken[:replay_steps]) * 1e6,
+            "random actions on one env": seconds_per_step(bare, random_actions) * 1e6}
 
 
 def mlp_head(env):

@@ -51,8 +51,8 @@ from .jobs import (
 )
 
 #: Envs a worker steps together, by default: a pool step's batched work (policy, state sums,
-#: normalisation) is shared by that many env steps; 8 ran HalfCheetah 7% faster than 4 and as
-#: fast as 16 (``python -m benchmarks.throughput --n-envs N``). Results do not depend on it.
+#: normalisation) is shared by that many env steps (compare with ``python -m benchmarks.throughput
+#: --n-envs N``). Results do not depend on it.
 ENVS_PER_WORKER = 8
 
 # ------------------------------------------------------------------------------------
@@ -242,7 +242,7 @@ class SteppingView:
 
     ``gym.make`` wraps every env in ``PassiveEnvChecker``, ``OrderEnforcing`` and
     ``TimeLimit``, and pg_ext's tasks add a float32 ``DtypeObservation``: four Python calls
-    per step around the simulator's own, about a tenth of a HalfCheetah step. A worker's
+    per step around the simulator's own. A worker's
     envs are its own (nobody else steps them), so it may step ``env`` directly and do their
     work itself: cast each observation to ``dtype`` (None: as it comes) and truncate
     episodes at ``time_limit`` steps (None: no limit). The results are the same bit for bit.
