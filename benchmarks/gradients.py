@@ -3,6 +3,8 @@
     python -m benchmarks.gradients                  # lqr/dean (~1 min) and Swimmer (~2-3 min on a free core)
     python -m benchmarks.gradients --skip-mujoco    # lqr/dean only
     python -m benchmarks.gradients --docs           # also refresh docs/gradients_lqr.png (the README's)
+    python -m benchmarks.gradients --suite          # only part 3, the suite's batch size (~12 min)
+    python -m benchmarks.gradients --suite --docs   # ... and refresh docs/gradients_suite.png
 
 The measurements of arXiv 1811.02553 ("Are Deep Policy Gradient Algorithms Truly Policy
 Gradient Algorithms?"), for the methods of ``pg_ext.diagnostics.METHODS`` at equal cost
@@ -17,6 +19,14 @@ ARS V1-t (rl-zoo's Swimmer settings, 1000-step episodes; about two thirds of the
 ARS's final return), then gradients of the ``--mujoco-horizon``-step return of
 u = K x + sigma eps; the truth is the mean of ``--truth-repeats`` pg-optimal estimates of
 ``--truth-samples`` steps each, with its standard error.
+
+Part 3, ``--suite`` (issue #20): the baselines' signal fraction |E g|^2 / E|g|^2 at the
+full suite's PG settings -- SB3 :class:`pg_ext.sb3.PG`, ``MlpPolicy``, 4 envs, VecNormalize,
+1000-step episodes, so 4 trajectories per estimate -- on ``--suite-tasks`` at initialisation
+and after ``--suite-train-steps`` steps of PG's own training (its defaults), parameters and
+normalisation frozen; every baseline estimate on the same ``--suite-batches`` batches
+(:mod:`pg_ext.diagnostics.signal`), with 95% jackknife intervals and the paired ratio to the
+batch-mean baseline. Writes ``gradients_suite.png`` / ``.json``.
 
 Each part prints its table and writes ``<out-dir>/gradients_<part>.png`` (cosine vs env
 steps, one line per method) and ``.json`` as it ends.
@@ -44,6 +54,7 @@ from pg_ext.diagnostics import (
 from pg_ext.envs import DEAN
 
 DOCS_FIGURE = Path(__file__).resolve().parent.parent / "docs" / "gradients_lqr.png"
+DOCS_SUITE_FIGURE = DOCS_FIGURE.with_name("gradients_suite.png")
 
 
 def counts(text: str) -> list[int]:
@@ -123,6 +134,113 @@ def mujoco_part(args) -> tuple[object, Path]:
     return q, png
 
 
+# --------------------------------------------------------------------------- part 3: the suite's batch size
+
+
+def frozen_batches(model, n_batches: int):
+    """``n_batches`` rollouts of an SB3 PG model at its current parameters, as TrajectoryBatches.
+
+    The VecEnv's normalisation statistics are frozen (``training=False``) so that every batch
+    is drawn from the same policy; the model's optimizer is never stepped.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Nothing(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+    env = model.get_env()
+    env.training = False
+    callback = _Nothing()
+    callback.init_callback(model)
+    for _ in range(n_batches):
+        model.collect_rollouts(env, callback, model.rollout_buffer, model.n_steps)
+        yield model.rollout_batch()
+
+
+def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: float, warmup: int) -> dict:
+    """Signal rows of every baseline estimate for one task and checkpoint (see the module docstring)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from pg_ext.core.configs import PG_DEFAULTS
+    from pg_ext.core.score import make_log_prob_fn, policy_parameters
+    from pg_ext.diagnostics.signal import estimator_rows, signal_rows
+    from pg_ext.envs import make_vec_env
+    from pg_ext.sb3 import PG
+
+    from benchmarks.config import hyperparameters
+
+    hp = hyperparameters("sb3/PG", task)
+    env = make_vec_env(task, n_envs=int(hp.get("n_envs", 1)), seed=seed)
+    if hp.get("normalize"):
+        env = VecNormalize(env, norm_obs=True, norm_reward=hp["normalize"] != "obs")
+    model = PG(hp.get("policy", "MlpPolicy"), env, seed=seed)
+    t0 = time.perf_counter()
+    if train_steps:
+        model.learn(train_steps)
+    model._setup_learn(10**9, None, reset_num_timesteps=False)
+    estimates = estimator_rows(frozen_batches(model, n_batches), make_log_prob_fn(model.policy),
+                               policy_parameters(model.policy), gamma=model.gamma,
+                               state_discount=model.state_discount, history_decay=decay, warmup=warmup)
+    rows = signal_rows(estimates)
+    env.close()
+    return {"task": task, "train_steps": train_steps, "n_batches": n_batches - warmup,
+            "trajectories_per_batch": env.num_envs, "baseline_decay": decay, "seed": seed,
+            "default_baseline": PG_DEFAULTS.baseline, "wall_s": time.perf_counter() - t0,
+            "rows": [r.as_dict() for r in rows]}
+
+
+def format_suite_cell(cell: dict) -> str:
+    head = (f"{cell['task']} after {cell['train_steps']:,} training steps: {cell['n_batches']} batches of "
+            f"{cell['trajectories_per_batch']} trajectories, decay {cell['baseline_decay']} "
+            f"({cell['wall_s']:.0f} s)")
+    lines = [head, f"  {'baseline (estimate)':26s} {'signal fraction':>22s} {'x mean (batch)':>16s}"]
+    for r in cell["rows"]:
+        lines.append(f"  {r['estimator']:26s} {r['fraction']:10.4f} ± {r['fraction_ci']:.4f}"
+                     f"      {r['ratio']:6.2f} ± {r['ratio_ci']:.2f}")
+    return "\n".join(lines)
+
+
+def plot_suite(cells: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cells), figsize=(3.2 * len(cells), 3.6), sharey=True, squeeze=False)
+    for ax, cell in zip(axes[0], cells):
+        names = [r["estimator"] for r in cell["rows"]]
+        ratio = [r["ratio"] for r in cell["rows"]]
+        ci = [r["ratio_ci"] for r in cell["rows"]]
+        ax.barh(range(len(names)), ratio, xerr=ci, color=[f"C{i}" for i in range(len(names))], capsize=3)
+        ax.axvline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_yticks(range(len(names)), names, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_title(f"{cell['task'].split('/')[-1]}\n{cell['train_steps']:,} steps", fontsize=9)
+        ax.set_xlabel("signal fraction / mean (batch)'s", fontsize=8)
+    fig.suptitle(f"PG baselines at the suite's batch size ({cells[0]['trajectories_per_batch']} trajectories), "
+                 "95% jackknife intervals", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def suite_part(args) -> tuple[list[dict], Path]:
+    cells = []
+    for task in [t for t in args.suite_tasks.split(",") if t]:
+        for steps in (0, args.suite_train_steps):
+            cell = suite_cell(task, steps, args.suite_batches + args.suite_warmup, args.seed, args.suite_decay,
+                              args.suite_warmup)
+            print(format_suite_cell(cell), flush=True)
+            cells.append(cell)
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "gradients_suite.json").write_text(json.dumps(cells, indent=1))
+    png = out_dir / "gradients_suite.png"
+    plot_suite(cells, png)
+    return cells, png
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
@@ -138,6 +256,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--ars-iterations", type=int, default=40)
     parser.add_argument("--truth-samples", type=int, default=12800, help="env steps per estimate of the truth")
     parser.add_argument("--truth-repeats", type=int, default=16)
+    parser.add_argument("--suite", action="store_true", help="run part 3 only: the suite's batch size")
+    parser.add_argument("--suite-tasks", default="mujoco/HalfCheetah-v5,mujoco/Swimmer-v5")
+    parser.add_argument("--suite-train-steps", type=int, default=100_000, help="the mid-training checkpoint")
+    parser.add_argument("--suite-batches", type=int, default=240, help="batches per cell (after the warm-up)")
+    parser.add_argument("--suite-warmup", type=int, default=10, help="batches dropped first (running histories)")
+    parser.add_argument("--suite-decay", type=float, default=None, help="the running baseline's decay "
+                        "(default: PG's baseline_decay)")
     parser.add_argument("--out-dir", default="results/gradients")
     parser.add_argument("--docs", action="store_true", help=f"copy the lqr/dean plot to {DOCS_FIGURE}")
     args = parser.parse_args(argv)
@@ -145,6 +270,17 @@ def main(argv=None) -> dict:
     np.set_printoptions(precision=3, suppress=True)
 
     result = {}
+    if args.suite:
+        if args.suite_decay is None:
+            from pg_ext.core.configs import PG_DEFAULTS
+
+            args.suite_decay = PG_DEFAULTS.baseline_decay
+        result["suite"], png = suite_part(args)
+        print(f"wrote {png}")
+        if args.docs:
+            shutil.copyfile(png, DOCS_SUITE_FIGURE)
+            print(f"copied to {DOCS_SUITE_FIGURE}")
+        return result
     q, png = lqr_part(args)
     result["lqr"] = q
     print(f"wrote {png}")

@@ -75,6 +75,8 @@ class PGConfig:
     baseline: str = "optimal"
     returns: str = "reward_to_go"
     baseline_estimate: str = "batch"
+    # the running estimate's memory: earlier batches' moments weigh decay^age (about 1 / (1 - decay) batches)
+    baseline_decay: float = 0.9
     # every step weighs alike (the usual practice), not by the gamma^k of (8.11)'s discounted visitation
     state_discount: bool = False
     ent_coef: float = 0.0
@@ -150,6 +152,7 @@ PG_TORCHRL_NAMES: dict[str, tuple[str, ...]] = {
     "baseline": ("PGLoss.baseline", "PGTrainer.from_env.baseline"),
     "returns": ("PGLoss.form",),  # values through FORM_OF_RETURNS: "trajectory" is "whole"
     "baseline_estimate": ("PGLoss.optimal_estimate", "PGLoss.mean_estimate"),
+    "baseline_decay": ("PGLoss.baseline_decay",),
     "state_discount": ("PGLoss.state_discount",),
     "ent_coef": ("PGLoss.entropy_coeff",),
     "max_grad_norm": ("OnPolicyTrainer.clip_norm",),  # TorchRL's own default, None, is the same

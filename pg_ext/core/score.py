@@ -42,6 +42,7 @@ __all__ = [
     "BASELINES",
     "BASELINE_ESTIMATES",
     "FORMS",
+    "BaselineHistory",
     "LinearGaussianPolicy",
     "ParamLayout",
     "PolicyGradient",
@@ -50,6 +51,8 @@ __all__ = [
     "mean_baseline_weights",
     "optimal_baseline",
     "optimal_baseline_leave_one_out",
+    "optimal_baseline_moments",
+    "optimal_baseline_of_history",
     "policy_gradient",
     "policy_parameters",
     "scores_and_weighted_scores",
@@ -61,7 +64,7 @@ __all__ = [
 
 BASELINES = ("none", "mean", "optimal", "value")
 FORMS = ("whole", "reward_to_go")
-BASELINE_ESTIMATES = ("batch", "leave_one_out", "independent")
+BASELINE_ESTIMATES = ("batch", "leave_one_out", "independent", "running")
 
 LogProbFn = Callable[[Mapping[str, torch.Tensor], torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -407,8 +410,58 @@ def _others_ok(others: torch.Tensor, x: torch.Tensor, dim: int) -> torch.Tensor:
     return others > 8 * x.shape[dim] * eps * x.sum(dim, keepdim=True)
 
 
+@dataclass(frozen=True)
+class BaselineHistory:
+    """The earlier batches' moments of a baseline, decayed: what ``estimate="running"`` reads.
+
+    For the optimal baseline (8.3.1, example 2) ``numerator`` and ``denominator`` are, per
+    parameter i, the decayed sums over earlier batches of sum_j h_i(tau^j) g_i(tau^j) and
+    sum_j g_i(tau^j)^2 (shape ``(p,)``); b_i is their ratio, E[h_i g_i] / E[g_i^2] estimated
+    from every earlier batch instead of from the current one's few trajectories. For the mean
+    baseline (example 1) they are, per step k, the decayed sums of the weights w_k and of the
+    trajectories alive at k (shape ``(T,)``, the longest horizon seen).
+
+    Why: the chapter's theorem holds for the true b_i. Estimated from the same 4 trajectories it
+    is applied to, b_i's own noise costs more than the optimal constant saves (measured:
+    ``python -m benchmarks.gradients --suite``). Earlier batches are independent of the
+    current one, so the estimate stays unbiased given the past; they were drawn with earlier
+    parameters, which ``decay`` forgets geometrically (an effective 1 / (1 - decay) batches).
+    """
+
+    numerator: torch.Tensor
+    denominator: torch.Tensor
+
+    def updated(self, numerator: torch.Tensor, denominator: torch.Tensor, decay: float) -> BaselineHistory:
+        """``decay`` times this history plus one more batch's sums (time axes padded to the longer)."""
+        return BaselineHistory(*(_padded_sum(decay * old, new)
+                                 for old, new in ((self.numerator, numerator), (self.denominator, denominator))))
+
+    @classmethod
+    def of(cls, numerator: torch.Tensor, denominator: torch.Tensor, previous: BaselineHistory | None,
+           decay: float) -> BaselineHistory:
+        """The history after one batch: its sums, plus ``decay`` times ``previous`` if any."""
+        if previous is None:
+            return cls(numerator.detach(), denominator.detach())
+        return previous.updated(numerator.detach(), denominator.detach(), decay)
+
+
+def _padded_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a + b along the last axis, the shorter zero-padded (the mean baseline's per-step sums)."""
+    if a.shape[-1] != b.shape[-1]:
+        n = max(a.shape[-1], b.shape[-1])
+        a, b = _leading_pad(a, n), _leading_pad(b, n)
+    return a.to(b.dtype) + b
+
+
+def _check_history(history: BaselineHistory | None, size: int | None, what: str) -> None:
+    if history is not None and size is not None and history.numerator.shape[-1] != size:
+        raise ValueError(f"the {what} baseline's history has {history.numerator.shape[-1]} entries; this policy has "
+                         f"{size} parameters (a history from another policy?)")
+
+
 def mean_baseline_weights(weights: torch.Tensor, mask: torch.Tensor, estimate: str = "batch",
-                          reference: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+                          reference: tuple[torch.Tensor, torch.Tensor] | None = None,
+                          history: BaselineHistory | None = None) -> torch.Tensor:
     """Subtract the mini-batch mean return, 8.3.1 example 1: returns ``(weights - b) * mask``.
 
     ``weights`` and ``mask`` are ``(..., n, T)`` (trajectories on axis -2). ``b`` is the mean
@@ -421,9 +474,19 @@ def mean_baseline_weights(weights: torch.Tensor, mask: torch.Tensor, estimate: s
     (trajectory j's baseline averages the other n - 1: unbiased; without padding it equals
     n / (n - 1) times the batch estimate), ``"independent"`` (the mean of
     ``reference = (weights_ref, mask_ref)``, ``(n_ref, T_ref)``, from a separate batch:
-    unbiased). A step that no (other) trajectory reaches gets b = 0.
+    unbiased), ``"running"`` (the decayed mean of the earlier batches in ``history``, see
+    :class:`BaselineHistory`; without a history, the batch estimate). A step that no (other)
+    trajectory reaches gets b = 0.
     """
     m = mask.to(weights.dtype)
+    if estimate == "running":
+        if history is None:
+            estimate = "batch"
+        else:
+            T = weights.shape[-1]
+            tot, cnt = (_leading_pad(t.to(weights.dtype), T) for t in (history.numerator, history.denominator))
+            b = _safe_div(tot, cnt, cnt > 0)
+            return (weights - b) * m
     if estimate == "batch":
         tot, cnt = (weights * m).sum(-2, keepdim=True), m.sum(-2, keepdim=True)
     elif estimate == "leave_one_out":
@@ -449,10 +512,22 @@ def optimal_baseline(weighted: torch.Tensor, scores: torch.Tensor) -> torch.Tens
     variance-minimising c of the control variate (8.10) with X = h_i, Y = g_i (E[Y] = 0), so
     h_i - b_i g_i has the least variance of all per-parameter constants (for the population
     expectations; here they are batch means). Returns ``(..., p)``; a coordinate with
-    sum g_i^2 = 0 gets b_i = 0.
+    sum g_i^2 = 0 gets b_i = 0. :func:`optimal_baseline_of_history` is the same ratio of the
+    earlier batches' sums.
     """
     num = (weighted * scores).sum(-2)
     den = (scores * scores).sum(-2)
+    return _safe_div(num, den, den > 0)
+
+
+def optimal_baseline_moments(weighted: torch.Tensor, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One batch's sums sum_j h_i g_i and sum_j g_i^2, the numerator and denominator of b_i (8.3.1, example 2)."""
+    return (weighted * scores).sum(-2), (scores * scores).sum(-2)
+
+
+def optimal_baseline_of_history(history: BaselineHistory) -> torch.Tensor:
+    """b_i = E[h_i g_i] / E[g_i^2] from the earlier batches' decayed sums (:class:`BaselineHistory`), ``(p,)``."""
+    num, den = history.numerator, history.denominator
     return _safe_div(num, den, den > 0)
 
 
@@ -480,13 +555,16 @@ class PolicyGradient:
 
     ``grad`` (p,) flat, in ``layout`` order; ``per_trajectory`` (n, p) the summands whose
     mean is ``grad`` (when computed); ``baseline`` the baseline used: (p,) or (n, p) for
-    ``"optimal"``, (n, T) per-step for ``"mean"``/``"value"``, ``None`` for ``"none"``.
+    ``"optimal"``, (n, T) per-step for ``"mean"``/``"value"``, ``None`` for ``"none"``;
+    ``history`` the baseline's history including this batch, for the next call (estimate
+    ``"running"`` only).
     """
 
     grad: torch.Tensor
     layout: ParamLayout
     per_trajectory: torch.Tensor | None = None
     baseline: torch.Tensor | None = None
+    history: BaselineHistory | None = None
 
     def as_dict(self) -> OrderedDict[str, torch.Tensor]:
         """``grad`` as named tensors shaped like the policy's parameters."""
@@ -510,7 +588,8 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         baseline: str = "mean", form: str = "whole", gamma: float = 1.0,
         optimal_estimate: str = "batch", mean_estimate: str = "batch",
         reference: TrajectoryBatch | None = None, state_discount: bool = True,
-        per_trajectory: bool = False) -> PolicyGradient:
+        per_trajectory: bool = False, history: BaselineHistory | None = None,
+        history_decay: float | None = None) -> PolicyGradient:
     """Likelihood-ratio policy gradient (8.8) / (8.11) with a baseline (8.3.1, 8.5.1).
 
     grad J ~ (1/n) sum_j sum_k grad log u_theta(u_k^j | x_k^j) (w_k^j - b), with w the
@@ -530,9 +609,15 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
       (w_k = reward-to-go - v(x_k)), which combines both. ``optimal_estimate``:
       ``"batch"`` (b from the same batch: O(1/n) bias), ``"leave_one_out"`` (b for
       trajectory j from the others: unbiased) or ``"independent"`` (b from ``reference``,
-      a separate batch, with its own ``values`` if any: unbiased);
+      a separate batch, with its own ``values`` if any: unbiased) or ``"running"`` (b from
+      ``history``, the decayed sums of the earlier batches, :class:`BaselineHistory`:
+      unbiased given the past; the first batch, with no history, uses its own);
     - ``"value"``: b = v(x_k) from ``batch.values``, the state baseline of (8.17) (any
       function of the state keeps the estimate unbiased); ``form="reward_to_go"`` only.
+
+    ``mean_estimate="running"`` is the decayed per-step mean of the earlier batches' weights.
+    With a ``"running"`` estimate the result's ``history`` is ``history`` decayed by
+    ``history_decay`` plus this batch's sums: pass it to the next call.
 
     ``"none"``, ``"mean"`` and ``"value"`` need no per-trajectory gradients: one backward
     pass of the surrogate sum_jk (w - b) log u_theta / n (unless ``per_trajectory=True``).
@@ -548,6 +633,12 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
     if baseline in ("none", "mean") and batch.values is not None:
         raise ValueError(f"batch.values is given but baseline={baseline!r} does not use it; "
                          "use baseline='value' (or 'optimal' on top of the values)")
+    running = (baseline == "optimal" and optimal_estimate == "running") or (
+        baseline == "mean" and mean_estimate == "running")
+    if running and history_decay is None:
+        raise ValueError(f"baseline={baseline!r} with estimate 'running' needs history_decay (0 <= decay <= 1)")
+    if running and not 0.0 <= history_decay <= 1.0:
+        raise ValueError(f"history_decay must be in [0, 1]; got {history_decay!r}")
     needs_ref = (baseline == "optimal" and optimal_estimate == "independent") or (
         baseline == "mean" and mean_estimate == "independent")
     if needs_ref and reference is None:
@@ -572,7 +663,12 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
             H = discounted_return(batch.rewards, gamma)[:, None] * S  # h = R(tau) g(tau)
         else:
             S, H = scores_and_weighted_scores(log_prob_fn, params, batch.obs, batch.actions, w, batch.mask)
-        if optimal_estimate == "batch":
+        new_history = None
+        if optimal_estimate == "running":
+            _check_history(history, layout.size, "optimal")
+            b = optimal_baseline(H, S) if history is None else optimal_baseline_of_history(history)
+            new_history = BaselineHistory.of(*optimal_baseline_moments(H, S), history, history_decay)
+        elif optimal_estimate == "batch":
             b = optimal_baseline(H, S)
         elif optimal_estimate == "leave_one_out":
             b = optimal_baseline_leave_one_out(H, S)
@@ -588,28 +684,31 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
                                                           w_ref, reference.mask)
             b = optimal_baseline(H_ref, S_ref)
         contrib = H - b * S
-        return PolicyGradient(contrib.mean(0), layout, contrib if per_trajectory else None, b)
+        return PolicyGradient(contrib.mean(0), layout, contrib if per_trajectory else None, b, new_history)
 
+    new_history = None
     if baseline == "none":
         adv, b = w, None
     elif baseline == "mean":
         ref = None
         if mean_estimate == "independent":
             ref = (step_weights(reference, form, gamma, state_discount), reference.step_mask())
-        adv = mean_baseline_weights(w, mask, mean_estimate, ref)
+        adv = mean_baseline_weights(w, mask, mean_estimate, ref, history)
         b = w - adv
+        if mean_estimate == "running":
+            new_history = BaselineHistory.of((w * mask).sum(0), mask.to(w.dtype).sum(0), history, history_decay)
     else:  # "value": w already holds the reward-to-go minus v(x_k)
         adv = w
         b = _discounted_values(batch, gamma, state_discount)
 
     if per_trajectory:
         contrib = weighted_trajectory_scores(log_prob_fn, params, batch.obs, batch.actions, adv)
-        return PolicyGradient(contrib.mean(0), layout, contrib, b)
+        return PolicyGradient(contrib.mean(0), layout, contrib, b, new_history)
 
     def surrogate(p):
         return (log_prob_fn(p, batch.obs, batch.actions) * adv).sum() / n
 
-    return PolicyGradient(layout.flatten(grad(surrogate)(params)), layout, None, b)
+    return PolicyGradient(layout.flatten(grad(surrogate)(params)), layout, None, b, new_history)
 
 
 # --------------------------------------------------------------------------- optimizer glue

@@ -273,7 +273,8 @@ def pg_rules() -> dict[str, Rule]:
         "returns": Rule("choice", choices=PG_RETURNS),
         "form": Rule("choice", choices=FORMS),
         # SB3 PG's one estimate for both batch baselines; "independent" needs a second batch it does not collect
-        "baseline_estimate": Rule("choice", choices=BASELINE_ESTIMATES[:2]),
+        "baseline_estimate": Rule("choice", choices=tuple(e for e in BASELINE_ESTIMATES if e != "independent")),
+        "baseline_decay": _UNIT,
         "optimal_estimate": Rule("choice", choices=BASELINE_ESTIMATES),
         "mean_estimate": Rule("choice", choices=BASELINE_ESTIMATES),
         "state_discount": _FLAG,

@@ -18,6 +18,7 @@ from pg_ext.core.configs import FORM_OF_RETURNS
 from pg_ext.core.configs import PG_DEFAULTS as _PG
 from pg_ext.core.critics import make_v_critic, v_td_loss
 from pg_ext.core.score import (
+    BaselineHistory,
     PolicyGradient,
     TrajectoryBatch,
     make_log_prob_fn,
@@ -85,7 +86,11 @@ class PG(EpisodicOnPolicyAlgorithm):
     :param returns: ``"reward_to_go"`` (8.11, 8.12) or ``"trajectory"`` (8.8)
     :param baseline_estimate: how the mean/optimal baselines are estimated:
         ``"batch"`` (the chapter's, from the same episodes), ``"leave_one_out"`` (episode
-        j's from the others; unbiased)
+        j's from the others; unbiased), ``"running"`` (from the earlier updates' episodes,
+        decayed by ``baseline_decay``; unbiased given the past; the first update uses its own,
+        see :class:`pg_ext.core.score.BaselineHistory`)
+    :param baseline_decay: the running estimate's memory: an earlier update's episodes weigh
+        ``baseline_decay ** age`` (about ``1 / (1 - baseline_decay)`` updates)
     :param state_discount: weigh step k by gamma^k, the discounted state visitation of
         (8.11); False (the usual practice) weighs every step alike
     :param ent_coef: weight of the policy's entropy added to the ascent direction
@@ -107,6 +112,9 @@ class PG(EpisodicOnPolicyAlgorithm):
     :param _init_setup_model: build the networks at construction
     """
 
+    # the running baseline's decayed sums of the earlier updates (None until the first update)
+    baseline_history: BaselineHistory | None = None
+
     def __init__(
         self,
         policy: str | type[ActorPolicy],
@@ -117,6 +125,7 @@ class PG(EpisodicOnPolicyAlgorithm):
         baseline: str = _PG.baseline,
         returns: str = _PG.returns,
         baseline_estimate: str = _PG.baseline_estimate,
+        baseline_decay: float = _PG.baseline_decay,
         state_discount: bool = _PG.state_discount,
         ent_coef: float = _PG.ent_coef,
         max_grad_norm: float | None = _PG.max_grad_norm,
@@ -169,12 +178,14 @@ class PG(EpisodicOnPolicyAlgorithm):
 
     def policy_gradient(self, batch: TrajectoryBatch) -> PolicyGradient:
         """The estimate of grad J on ``batch``: :func:`pg_ext.core.score.policy_gradient` with this
-        algorithm's baseline, form and discount, nothing added."""
+        algorithm's baseline, form and discount, nothing added. A running baseline reads
+        ``baseline_history`` (the earlier updates'); :meth:`train` stores the result's."""
         return policy_gradient(
             make_log_prob_fn(self.policy), policy_parameters(self.policy), batch,
             baseline=self.baseline, form=self.form, gamma=self.gamma,
             optimal_estimate=self.baseline_estimate, mean_estimate=self.baseline_estimate,
             state_discount=self.state_discount,
+            history=self.baseline_history, history_decay=self.baseline_decay,
         )
 
     def train(self) -> None:
@@ -183,10 +194,14 @@ class PG(EpisodicOnPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         batch = self.rollout_batch()
-        if batch.n < 2 and self.baseline in ("mean", "optimal"):
+        # a baseline from the same single episode is its own return; a running one reads earlier episodes
+        own_batch = self.baseline_estimate != "running" or self.baseline_history is None
+        if batch.n < 2 and self.baseline in ("mean", "optimal") and own_batch:
             warnings.warn(f"PG: an update with {batch.n} episode and baseline={self.baseline!r} has a zero gradient; "
                           "raise n_steps or n_envs", stacklevel=2)
         pg = self.policy_gradient(batch)
+        # the running baseline's sums including this update's episodes (saved with the model)
+        self.baseline_history = pg.history
         real = batch.step_mask() > 0
         info = self._ascent_step(pg.grad, pg.layout, batch.obs[real])
         info.update(n_episodes=batch.n, batch_steps=int(real.sum()))

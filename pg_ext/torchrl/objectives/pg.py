@@ -17,7 +17,7 @@ from pg_ext.core.critics import (
     v_td_loss,
 )
 from pg_ext.core.returns import discounted_return
-from pg_ext.core.score import TrajectoryBatch, policy_gradient, policy_parameters
+from pg_ext.core.score import BaselineHistory, TrajectoryBatch, policy_gradient, policy_parameters
 from pg_ext.core.validation import validate_pg_hyperparameters
 
 from ._common import (_ActorLogProb, _as_trajectories, _ChapterLoss, _check_batch, _check_probabilistic_actor,
@@ -91,9 +91,16 @@ class PGLoss(_ChapterLoss):
             (``"trajectory"`` is ``"whole"``). ``"value"`` needs ``"reward_to_go"``.
         gamma (float): discount factor. Defaults to 0.99.
         optimal_estimate (str): where the optimal baseline comes from: ``"batch"``,
-            ``"leave_one_out"`` (unbiased) -- see :func:`~pg_ext.core.score.policy_gradient`.
-        mean_estimate (str): the same choice for the mean baseline. Both default to
-            ``"batch"``, SB3 PG's ``baseline_estimate``.
+            ``"leave_one_out"`` (unbiased), ``"independent"`` or ``"running"`` (the earlier
+            batches' decayed sums, unbiased given the past; the first batch uses its own) --
+            see :func:`~pg_ext.core.score.policy_gradient`.
+        mean_estimate (str): the same choice for the mean baseline. Both default to SB3
+            PG's ``baseline_estimate``.
+        baseline_decay (float): a ``"running"`` estimate's memory: a batch ``age`` calls ago
+            weighs ``baseline_decay ** age``. The history (:attr:`baseline_history`, a
+            :class:`~pg_ext.core.score.BaselineHistory`) lives on the loss and is saved in its
+            ``state_dict``; every ``forward`` adds its batch to it, so call the loss once per
+            batch (set ``loss.baseline_history = None`` to forget it).
         state_discount (bool): keep the gamma^k of the discounted visitation in (8.11).
             Defaults to ``False`` (every step weighs alike, the usual practice).
         value_coeff (float): weight of ``loss_value``.
@@ -121,17 +128,23 @@ class PGLoss(_ChapterLoss):
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModuleBase | None = None,
                  *, baseline: str = _PG.baseline, form: str = _PG.form, gamma: float = _PG.gamma,
                  optimal_estimate: str = _PG.baseline_estimate, mean_estimate: str = _PG.baseline_estimate,
-                 state_discount: bool = _PG.state_discount, value_coeff: float = _PG.value_coeff,
+                 baseline_decay: float = _PG.baseline_decay, state_discount: bool = _PG.state_discount,
+                 value_coeff: float = _PG.value_coeff,
                  td_target: str = _PG.td_target, allow_partial_trajectories: bool = _PG.allow_partial_trajectories,
                  entropy_coeff: float = _PG.ent_coef, samples_mc_entropy: int = _PG.samples_mc_entropy):
         # every hyperparameter is checked by core (pg_ext.core.validation), as for the SB3 PG
         hp = validate_pg_hyperparameters(
             "PGLoss", baseline=baseline, form=form, gamma=gamma, optimal_estimate=optimal_estimate,
-            mean_estimate=mean_estimate, state_discount=state_discount, value_coeff=value_coeff, td_target=td_target,
+            mean_estimate=mean_estimate, baseline_decay=baseline_decay, state_discount=state_discount,
+            value_coeff=value_coeff, td_target=td_target,
             allow_partial_trajectories=allow_partial_trajectories, entropy_coeff=entropy_coeff,
             samples_mc_entropy=samples_mc_entropy)
         if baseline == "value" and critic_network is None:
             raise ValueError("PGLoss(baseline='value') needs a critic_network v(x)")
+        if "independent" in (optimal_estimate if baseline == "optimal" else None,
+                             mean_estimate if baseline == "mean" else None):
+            raise ValueError(f"PGLoss(baseline={baseline!r}): estimate 'independent' needs a second batch the loss "
+                             "does not get; use 'batch', 'leave_one_out' or 'running'")
         if baseline == "value" and form != "reward_to_go":
             raise ValueError("PGLoss(baseline='value') subtracts v(x_k) from the reward-to-go: use form='reward_to_go'")
         if critic_network is not None and baseline in ("none", "mean"):
@@ -144,6 +157,17 @@ class PGLoss(_ChapterLoss):
         if critic_network is not None and self.tensor_keys.action in critic_network.in_keys:
             raise ValueError("PGLoss's critic is a state value v(x); its in_keys must not include the action key "
                              f"{_key_str(self.tensor_keys.action)!r}")
+
+    # the running baseline's decayed sums of the earlier batches (None until the first forward)
+    baseline_history: BaselineHistory | None = None
+
+    def get_extra_state(self) -> dict:
+        h = self.baseline_history
+        return {"baseline_history": None if h is None else {"numerator": h.numerator, "denominator": h.denominator}}
+
+    def set_extra_state(self, state: dict) -> None:
+        h = state.get("baseline_history")
+        self.baseline_history = None if h is None else BaselineHistory(h["numerator"], h["denominator"])
 
     @property
     def in_keys(self):
@@ -223,7 +247,9 @@ class PGLoss(_ChapterLoss):
         with _no_distribution_validation():
             pg = policy_gradient(log_prob_fn, params, batch, baseline=self.baseline, form=self.form, gamma=self.gamma,
                                  optimal_estimate=self.optimal_estimate, mean_estimate=self.mean_estimate,
-                                 state_discount=self.state_discount)
+                                 state_discount=self.state_discount, history=self.baseline_history,
+                                 history_decay=self.baseline_decay)
+        self.baseline_history = pg.history
         live = [p for _, p in module.named_parameters() if p.requires_grad]
         flat = torch.cat([p.reshape(-1) for p in live])
         J = discounted_return(batch.rewards, self.gamma).mean()

@@ -1,0 +1,211 @@
+"""The running estimate of the baselines (issue #20): b from the earlier batches' decayed sums.
+
+Core's arithmetic against hand formulas, the estimate's expectation against the LQR's exact
+gradient, the signal-fraction statistic on rows of known signal, and the two
+faces: SB3 PG keeps the history across updates and in its saved file, TorchRL's PGLoss in its
+state_dict, and both give the same gradients on the same batches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pg_ext.core.configs import PG_DEFAULTS, PGConfig
+from pg_ext.core.score import (
+    BaselineHistory,
+    LinearGaussianPolicy,
+    TrajectoryBatch,
+    make_log_prob_fn,
+    optimal_baseline,
+    policy_gradient,
+    policy_parameters,
+    scores_and_weighted_scores,
+    step_weights,
+)
+from pg_ext.diagnostics import LQRSimulator
+from pg_ext.diagnostics.signal import estimator_rows, signal_fraction, signal_fraction_interval, signal_ratio_interval
+from pg_ext.envs import DEAN
+
+
+def _batch(gen: torch.Generator, n=4, T=10, lengths=None, dtype=torch.float64):
+    obs, act, rew = (torch.randn(n, T, d, generator=gen, dtype=dtype) for d in (3, 2, 1))
+    mask = None
+    if lengths is not None:
+        mask = (torch.arange(T)[None] < torch.as_tensor(lengths)[:, None]).to(dtype)
+    return TrajectoryBatch(obs, act, rew[..., 0], mask, dtype=dtype)
+
+
+@pytest.fixture()
+def policy():
+    torch.manual_seed(0)
+    pol = LinearGaussianPolicy(3, 2, 0.5, learn_std=True, dtype=torch.float64)
+    with torch.no_grad():
+        pol.K.normal_()
+    return make_log_prob_fn(pol), policy_parameters(pol)
+
+
+def _moments(lp, params, batch, gamma=0.99):
+    w = step_weights(batch, "reward_to_go", gamma, False)
+    S, H = scores_and_weighted_scores(lp, params, batch.obs, batch.actions, w, batch.mask)
+    return (H * S).sum(0), (S * S).sum(0), H, S
+
+
+def test_the_first_batch_uses_its_own_estimate_then_the_decayed_history(policy):
+    lp, params = policy
+    gen = torch.Generator().manual_seed(1)
+    batches = [_batch(gen) for _ in range(3)]
+    opts = dict(baseline="optimal", form="reward_to_go", gamma=0.99, state_discount=False)
+    first = policy_gradient(lp, params, batches[0], optimal_estimate="running", history_decay=0.5, **opts)
+    own = policy_gradient(lp, params, batches[0], optimal_estimate="batch", **opts)
+    torch.testing.assert_close(first.grad, own.grad)
+    history = first.history
+    sums = [_moments(lp, params, b) for b in batches]
+    for k in (1, 2):
+        pg = policy_gradient(lp, params, batches[k], optimal_estimate="running", history=history,
+                             history_decay=0.5, **opts)
+        num = sum(0.5 ** (k - 1 - j) * sums[j][0] for j in range(k))
+        den = sum(0.5 ** (k - 1 - j) * sums[j][1] for j in range(k))
+        b = num / den
+        torch.testing.assert_close(pg.baseline, b)
+        H, S = sums[k][2], sums[k][3]
+        torch.testing.assert_close(pg.grad, (H - b * S).mean(0))
+        history = pg.history
+    # the history holds the batches' own sums: decay 0 is the previous batch's in-batch b_i
+    prev = policy_gradient(lp, params, batches[1], optimal_estimate="running", history_decay=0.0, **opts).history
+    pg = policy_gradient(lp, params, batches[2], optimal_estimate="running", history=prev, history_decay=0.0, **opts)
+    torch.testing.assert_close(pg.baseline, optimal_baseline(sums[1][2], sums[1][3]))
+
+
+def test_the_running_mean_is_the_earlier_batches_mean_per_step_over_their_alive_trajectories(policy):
+    lp, params = policy
+    gen = torch.Generator().manual_seed(2)
+    a = _batch(gen, T=6, lengths=[6, 3, 5, 6])
+    b = _batch(gen, T=8, lengths=[8, 2, 8, 4])  # a longer batch than the history's
+    c = _batch(gen, T=8)
+    opts = dict(baseline="mean", form="reward_to_go", gamma=0.9, mean_estimate="running", history_decay=0.8)
+    h = policy_gradient(lp, params, a, **opts).history
+    h = policy_gradient(lp, params, b, history=h, **opts).history
+    pg = policy_gradient(lp, params, c, history=h, **opts)
+    wa, wb = (step_weights(x, "reward_to_go", 0.9, True) for x in (a, b))
+    ma, mb = a.step_mask(), b.step_mask()
+    pad = torch.nn.functional.pad
+    tot = 0.8 * pad(wa.sum(0), (0, 2)) + wb.sum(0)
+    cnt = 0.8 * pad(ma.sum(0), (0, 2)) + mb.sum(0)
+    torch.testing.assert_close(pg.baseline[0], tot / cnt)
+
+
+def test_running_estimates_refuse_a_missing_decay_and_another_policys_history(policy):
+    lp, params = policy
+    batch = _batch(torch.Generator().manual_seed(3))
+    with pytest.raises(ValueError, match="needs history_decay"):
+        policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="running")
+    with pytest.raises(ValueError, match="history_decay must be in"):
+        policy_gradient(lp, params, batch, baseline="mean", mean_estimate="running", history_decay=1.5)
+    other = BaselineHistory(torch.ones(3, dtype=torch.float64), torch.ones(3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="history has 3 entries; this policy has 8"):
+        policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="running", history=other,
+                        history_decay=0.9)
+    with pytest.raises(ValueError, match="baseline_decay must be"):
+        PGConfig(baseline_decay=1.5)
+
+
+def _lqr_batches(K, sigma, n_batches, n=4, seed=0):
+    sim = LQRSimulator(DEAN, sigma)
+    rng = np.random.default_rng(seed)
+    for _ in range(n_batches):
+        out = sim.rollouts(K, sim.draw(n, rng), record=True)
+        yield TrajectoryBatch(out["obs"], out["actions"], out["rewards"], dtype=torch.float64)
+
+
+def _lqr_policy(K, sigma):
+    pol = LinearGaussianPolicy(DEAN.state_dim, DEAN.action_dim, sigma, gain=K, dtype=torch.float64)
+    return make_log_prob_fn(pol), policy_parameters(pol)
+
+
+def test_on_the_lqr_the_running_optimal_baseline_is_unbiased():
+    # frozen K = 0.5 K*, 4 trajectories per batch (the suite's count), 400 batches
+    K, sigma = 0.5 * DEAN.optimal_gain(), 0.3
+    lp, params = _lqr_policy(K, sigma)
+    estimators = {"running": {"baseline": "optimal", "optimal_estimate": "running"}}
+    G = estimator_rows(_lqr_batches(K, sigma, 410), lp, params, gamma=1.0, estimators=estimators,
+                       history_decay=0.9, warmup=10)
+    assert G["running"].shape == (400, K.size)
+    truth = DEAN.exact_gradient(K, sigma).ravel()
+    mean, se = G["running"].mean(0), G["running"].std(0, ddof=1) / np.sqrt(400)
+    # unbiased: every coordinate within 4 standard errors of the exact gradient
+    assert np.all(np.abs(mean - truth) < 4 * se), (mean - truth) / se
+
+
+def test_signal_fraction_matches_its_definition_on_known_rows():
+    rng = np.random.default_rng(0)
+    signal = np.array([3.0, 4.0])  # |E g|^2 = 25; noise variance 1 per coordinate: E|g|^2 = 27
+    G = signal + rng.standard_normal((20000, 2))
+    f, ci = signal_fraction_interval(G)
+    assert abs(f - 25 / 27) < ci and ci < 0.01
+    assert signal_fraction(np.vstack([np.ones((3, 2)), np.ones((3, 2))])) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="B >= 3"):
+        signal_fraction(np.ones((2, 4)))
+    with pytest.raises(ValueError, match="same batches"):
+        signal_ratio_interval(np.ones((4, 2)), np.ones((5, 2)))
+
+
+# --------------------------------------------------------------------------------- the faces
+
+
+def _pendulum_pg(**kw):
+    from pg_ext.sb3 import PG
+
+    return PG("MlpPolicy", "classic/Pendulum-v1", n_steps=200, seed=0, baseline="optimal",
+              baseline_estimate="running", **kw)
+
+
+def test_sb3_pg_keeps_the_history_across_updates_and_in_its_file(tmp_path):
+    pytest.importorskip("gymnasium")
+    from pg_ext.sb3 import PG
+
+    # one episode per update: only the first update, with no history, has a zero gradient
+    with pytest.warns(UserWarning, match="zero gradient") as caught:
+        straight = _pendulum_pg()
+        straight.learn(800)
+    assert sum("zero gradient" in str(w.message) for w in caught) == 1
+    assert straight.baseline_history is not None and straight.baseline_decay == PG_DEFAULTS.baseline_decay
+    with pytest.warns(UserWarning, match="zero gradient"):
+        model = _pendulum_pg()
+        model.learn(400)
+    model.save(tmp_path / "pg.zip")
+    loaded = PG.load(tmp_path / "pg.zip", env=model.get_env())
+    torch.testing.assert_close(loaded.baseline_history.numerator, model.baseline_history.numerator)
+    loaded.learn(400, reset_num_timesteps=False)  # resumes with the saved history: no warning
+    for a, b in zip(straight.policy.parameters(), loaded.policy.parameters()):
+        torch.testing.assert_close(a, b)
+
+
+def test_torchrl_pgloss_keeps_the_history_in_its_state_dict_and_matches_sb3():
+    pytest.importorskip("torchrl")
+    from test_parity_gradient import SEGMENTS, _assert_close, _env, _fill, _rows, _sb3_grads, _segments, _torchrl_actor
+
+    from pg_ext.core.score import set_ascent_grad
+    from pg_ext.sb3 import PG
+    from pg_ext.torchrl import PGLoss
+
+    model = PG("MlpPolicy", _env(), baseline="optimal", baseline_estimate="running", seed=0)
+    actor, head = _torchrl_actor(model.policy)
+    loss = PGLoss(actor, baseline="optimal", optimal_estimate="running")
+    for batch_index in range(3):  # three batches: the second and third read the history
+        segments = _segments(SEGMENTS, seed=batch_index)
+        _fill(model, segments)
+        pg = model.policy_gradient(model.rollout_batch())
+        model.baseline_history = pg.history
+        set_ascent_grad(model.policy, pg.grad)
+        head.zero_grad()
+        loss(_rows(segments, [[i] for i in range(len(segments))]))["loss_objective"].backward()
+        _assert_close(f"running optimal baseline, batch {batch_index}",
+                      {n: p.grad for n, p in head.named_parameters()}, _sb3_grads(model.policy))
+    fresh = PGLoss(actor, baseline="optimal", optimal_estimate="running")
+    assert fresh.baseline_history is None
+    fresh.load_state_dict(loss.state_dict())
+    torch.testing.assert_close(fresh.baseline_history.numerator, loss.baseline_history.numerator)
+    with pytest.raises(ValueError, match="estimate 'independent' needs a second batch"):
+        PGLoss(actor, baseline="optimal", optimal_estimate="independent")
