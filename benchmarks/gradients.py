@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import time
 from pathlib import Path
@@ -137,7 +138,7 @@ def mujoco_part(args) -> tuple[object, Path]:
 # --------------------------------------------------------------------------- part 3: the suite's batch size
 
 
-def frozen_batches(model, n_batches: int):
+def frozen_batches(model, n_batches: int, learn_normalization: bool = False):
     """``n_batches`` rollouts of an SB3 PG model at its current parameters, as TrajectoryBatches.
 
     The VecEnv's normalisation statistics are frozen (``training=False``) so that every batch
@@ -150,7 +151,7 @@ def frozen_batches(model, n_batches: int):
             return True
 
     env = model.get_env()
-    env.training = False
+    env.training = learn_normalization
     callback = _Nothing()
     callback.init_callback(model)
     for _ in range(n_batches):
@@ -174,25 +175,30 @@ def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: fl
     env = make_vec_env(task, n_envs=int(hp.get("n_envs", 1)), seed=seed)
     if hp.get("normalize"):
         env = VecNormalize(env, norm_obs=True, norm_reward=hp["normalize"] != "obs")
-    model = PG(hp.get("policy", "MlpPolicy"), env, seed=seed)
+    model = PG(hp.get("policy", "MlpPolicy"), env, seed=seed, device="cpu")
     t0 = time.perf_counter()
     if train_steps:
         model.learn(train_steps)
     model._setup_learn(10**9, None, reset_num_timesteps=False)
+    # one rollout with the normalisation learning, so the untrained cell sees normalised observations too
+    next(frozen_batches(model, 1, learn_normalization=True))
     estimates = estimator_rows(frozen_batches(model, n_batches), make_log_prob_fn(model.policy),
                                policy_parameters(model.policy), gamma=model.gamma,
                                state_discount=model.state_discount, history_decay=decay, warmup=warmup)
-    rows = signal_rows(estimates)
+    # the jackknife leaves out blocks longer than the running histories' memory
+    block = max(1, math.ceil(3 / (1 - decay))) if decay < 1 else (n_batches - warmup) // 3
+    rows = signal_rows(estimates, block=block)
     env.close()
     return {"task": task, "train_steps": train_steps, "n_batches": n_batches - warmup,
-            "trajectories_per_batch": env.num_envs, "baseline_decay": decay, "seed": seed,
+            "trajectories_per_batch": env.num_envs, "baseline_decay": decay, "jackknife_block": block, "seed": seed,
             "default_baseline": PG_DEFAULTS.baseline, "wall_s": time.perf_counter() - t0,
             "rows": [r.as_dict() for r in rows]}
 
 
 def format_suite_cell(cell: dict) -> str:
     head = (f"{cell['task']} after {cell['train_steps']:,} training steps: {cell['n_batches']} batches of "
-            f"{cell['trajectories_per_batch']} trajectories, decay {cell['baseline_decay']} "
+            f"{cell['trajectories_per_batch']} trajectories, decay {cell['baseline_decay']}, jackknife blocks of "
+            f"{cell['jackknife_block']} "
             f"({cell['wall_s']:.0f} s)")
     lines = [head, f"  {'baseline (estimate)':26s} {'signal fraction':>22s} {'x mean (batch)':>16s}"]
     for r in cell["rows"]:
@@ -264,7 +270,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-decay", type=float, default=None, help="the running baseline's decay "
                         "(default: PG's baseline_decay)")
     parser.add_argument("--out-dir", default="results/gradients")
-    parser.add_argument("--docs", action="store_true", help=f"copy the lqr/dean plot to {DOCS_FIGURE}")
+    parser.add_argument("--docs", action="store_true",
+                        help=f"copy the lqr/dean plot to {DOCS_FIGURE} (with --suite: the suite's to {DOCS_SUITE_FIGURE})")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     np.set_printoptions(precision=3, suppress=True)

@@ -8,6 +8,8 @@ state_dict, and both give the same gradients on the same batches.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -147,6 +149,14 @@ def test_signal_fraction_matches_its_definition_on_known_rows():
     assert signal_fraction(np.vstack([np.ones((3, 2)), np.ones((3, 2))])) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="B >= 3"):
         signal_fraction(np.ones((2, 4)))
+    # the block jackknife: blocks of 1 are the plain one; correlated rows widen the interval
+    _, plain = signal_fraction_interval(G[:3000])
+    _, blocks = signal_fraction_interval(np.repeat(G[:1000], 3, axis=0), block=30)
+    assert blocks > 1.3 * plain, (blocks, plain)
+    with pytest.raises(ValueError, match="at least 3 blocks"):
+        signal_fraction_interval(G[:30], block=11)
+    with pytest.raises(ValueError, match="reference's signal fraction is not positive"):
+        signal_ratio_interval(G[:50], rng.standard_normal((50, 2)) * 100 - np.vstack([np.zeros((49, 2)), [[1e4, 0]]]))
     with pytest.raises(ValueError, match="same batches"):
         signal_ratio_interval(np.ones((4, 2)), np.ones((5, 2)))
 
@@ -177,7 +187,9 @@ def test_sb3_pg_keeps_the_history_across_updates_and_in_its_file(tmp_path):
     model.save(tmp_path / "pg.zip")
     loaded = PG.load(tmp_path / "pg.zip", env=model.get_env())
     torch.testing.assert_close(loaded.baseline_history.numerator, model.baseline_history.numerator)
-    loaded.learn(400, reset_num_timesteps=False)  # resumes with the saved history: no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # resumes with the saved history: no zero-gradient warning
+        loaded.learn(400, reset_num_timesteps=False)
     for a, b in zip(straight.policy.parameters(), loaded.policy.parameters()):
         torch.testing.assert_close(a, b)
 
@@ -207,5 +219,23 @@ def test_torchrl_pgloss_keeps_the_history_in_its_state_dict_and_matches_sb3():
     assert fresh.baseline_history is None
     fresh.load_state_dict(loss.state_dict())
     torch.testing.assert_close(fresh.baseline_history.numerator, loss.baseline_history.numerator)
+    # a state_dict saved before the running baseline existed loads strictly, with no history
+    old = {k: v for k, v in loss.state_dict().items() if not k.endswith("_extra_state")}
+    fresh.load_state_dict(old)
+    assert fresh.baseline_history is None
     with pytest.raises(ValueError, match="estimate 'independent' needs a second batch"):
         PGLoss(actor, baseline="optimal", optimal_estimate="independent")
+
+
+def test_pgtrainer_refuses_a_running_baseline_with_several_steps_per_batch():
+    pytest.importorskip("torchrl")
+    from test_parity_gradient import _env, _torchrl_actor
+
+    from pg_ext.sb3 import PG
+    from pg_ext.torchrl import PGLoss, PGTrainer
+
+    actor, head = _torchrl_actor(PG("MlpPolicy", _env(), seed=0).policy)
+    loss = PGLoss(actor, baseline="optimal", optimal_estimate="running")
+    with pytest.raises(ValueError, match="running baseline estimate needs optim_steps_per_batch=1"):
+        PGTrainer(collector=None, total_frames=1000, loss_module=loss, optimizer=torch.optim.Adam(head.parameters()),
+                  optim_steps_per_batch=2)

@@ -442,6 +442,7 @@ class BaselineHistory:
         """The history after one batch: its sums, plus ``decay`` times ``previous`` if any."""
         if previous is None:
             return cls(numerator.detach(), denominator.detach())
+        previous = cls(previous.numerator.to(numerator), previous.denominator.to(denominator))
         return previous.updated(numerator.detach(), denominator.detach(), decay)
 
 
@@ -484,7 +485,7 @@ def mean_baseline_weights(weights: torch.Tensor, mask: torch.Tensor, estimate: s
             estimate = "batch"
         else:
             T = weights.shape[-1]
-            tot, cnt = (_leading_pad(t.to(weights.dtype), T) for t in (history.numerator, history.denominator))
+            tot, cnt = (_leading_pad(t.to(weights), T) for t in (history.numerator, history.denominator))
             b = _safe_div(tot, cnt, cnt > 0)
             return (weights - b) * m
     if estimate == "batch":
@@ -525,9 +526,12 @@ def optimal_baseline_moments(weighted: torch.Tensor, scores: torch.Tensor) -> tu
     return (weighted * scores).sum(-2), (scores * scores).sum(-2)
 
 
-def optimal_baseline_of_history(history: BaselineHistory) -> torch.Tensor:
-    """b_i = E[h_i g_i] / E[g_i^2] from the earlier batches' decayed sums (:class:`BaselineHistory`), ``(p,)``."""
+def optimal_baseline_of_history(history: BaselineHistory, like: torch.Tensor | None = None) -> torch.Tensor:
+    """b_i = E[h_i g_i] / E[g_i^2] from the earlier batches' decayed sums (:class:`BaselineHistory`), ``(p,)``,
+    on the device and in the dtype of ``like`` if given."""
     num, den = history.numerator, history.denominator
+    if like is not None:
+        num, den = num.to(like), den.to(like)
     return _safe_div(num, den, den > 0)
 
 
@@ -666,7 +670,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         new_history = None
         if optimal_estimate == "running":
             _check_history(history, layout.size, "optimal")
-            b = optimal_baseline(H, S) if history is None else optimal_baseline_of_history(history)
+            b = optimal_baseline(H, S) if history is None else optimal_baseline_of_history(history, H)
             new_history = BaselineHistory.of(*optimal_baseline_moments(H, S), history, history_decay)
         elif optimal_estimate == "batch":
             b = optimal_baseline(H, S)

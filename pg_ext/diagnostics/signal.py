@@ -15,8 +15,10 @@ same expectation, i.e. a larger signal fraction.
 
 Estimated without bias by :func:`signal_fraction`: the numerator from the pairs b != b'
 (sum_{b != b'} <g_b, g_b'> / (B (B - 1)), unbiased for |E g|^2 since the batches are
-independent), the denominator from the mean squared norm. Confidence intervals by the
-jackknife over batches (:func:`signal_fraction_interval`), also for the paired ratio of two
+independent; with a running baseline the rows are a martingale-difference sequence and it
+stays unbiased), the denominator from the mean squared norm. Confidence intervals by the
+jackknife over blocks of consecutive batches (a running baseline correlates its rows over
+about 1 / (1 - decay) batches) (:func:`signal_fraction_interval`), also for the paired ratio of two
 estimators' signal fractions (:func:`signal_ratio_interval`), which is much tighter than
 either estimator's own interval when they share most of their noise.
 
@@ -28,11 +30,12 @@ batches in order and drops the first ``warmup`` batches of every estimator alike
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from pg_ext.core.configs import PG_DEFAULTS
 from pg_ext.core.score import BaselineHistory, TrajectoryBatch, policy_gradient
 
 __all__ = [
@@ -62,42 +65,69 @@ def _rows(G) -> np.ndarray:
     return G
 
 
-def signal_fraction(G) -> float:
-    """|E g|^2 / E|g|^2 from ``G`` ``(B, p)``, one row per independent batch; unbiased numerator (pairs b != b')."""
-    G = _rows(G)
-    B = len(G)
-    total = G.sum(0)
-    squares = float((G * G).sum())
+def _fraction_of_sums(total: np.ndarray, squares: float, B: int) -> float:
+    """The signal fraction from the rows' sum, their summed squared norms and their count."""
     if squares == 0:
         raise ValueError("every estimate is zero: the signal fraction is undefined")
     return float((total @ total - squares) / (B * (B - 1)) / (squares / B))
 
 
-def _jackknife(stat: Callable[..., float], *arrays: np.ndarray) -> tuple[float, float]:
-    """``stat(*arrays)`` and the half-width of its 95% jackknife interval (rows left out one at a time)."""
-    value = stat(*arrays)
-    B = len(arrays[0])
-    loo = np.array([stat(*(np.delete(a, i, 0) for a in arrays)) for i in range(B)])
-    se = float(np.sqrt((B - 1) / B * ((loo - loo.mean()) ** 2).sum()))
-    return value, 1.96 * se
+def signal_fraction(G) -> float:
+    """|E g|^2 / E|g|^2 from ``G`` ``(B, p)``, one row per independent batch; unbiased numerator (pairs b != b')."""
+    G = _rows(G)
+    return _fraction_of_sums(G.sum(0), float((G * G).sum()), len(G))
 
 
-def signal_fraction_interval(G) -> tuple[float, float]:
-    """The signal fraction and the half-width of its 95% jackknife interval."""
-    return _jackknife(signal_fraction, _rows(G))
+def _block_fractions(G: np.ndarray, block: int) -> tuple[float, np.ndarray]:
+    """The signal fraction of all rows and of all rows but each contiguous block of ``block`` rows."""
+    B = len(G)
+    total, row_squares = G.sum(0), (G * G).sum(1)
+    starts = range(0, B - B % block if B % block else B, block)
+    loo = []
+    for a in starts:
+        part = G[a:a + block]
+        loo.append(_fraction_of_sums(total - part.sum(0), float(row_squares.sum() - row_squares[a:a + block].sum()),
+                                     B - len(part)))
+    return _fraction_of_sums(total, float(row_squares.sum()), B), np.array(loo)
 
 
-def signal_ratio_interval(G, G_reference) -> tuple[float, float]:
-    """signal_fraction(G) / signal_fraction(G_reference) on the same batches, and its 95% jackknife half-width."""
+def _half_width(leave_out: np.ndarray) -> float:
+    g = len(leave_out)
+    return 1.96 * float(np.sqrt((g - 1) / g * ((leave_out - leave_out.mean()) ** 2).sum()))
+
+
+def _check_block(B: int, block: int) -> None:
+    if not 1 <= block <= B // 3:
+        raise ValueError(f"the jackknife needs at least 3 blocks: block must be in [1, {B // 3}] for {B} rows; "
+                         f"got {block}")
+
+
+def signal_fraction_interval(G, block: int = 1) -> tuple[float, float]:
+    """The signal fraction and the half-width of its 95% jackknife interval, leaving out ``block``
+    consecutive rows at a time (a running baseline's rows are correlated over about
+    1 / (1 - decay) batches: leave out blocks at least that long)."""
+    G = _rows(G)
+    _check_block(len(G), block)
+    value, loo = _block_fractions(G, block)
+    return value, _half_width(loo)
+
+
+def signal_ratio_interval(G, G_reference, block: int = 1) -> tuple[float, float]:
+    """signal_fraction(G) / signal_fraction(G_reference) on the same batches, and its 95% block-jackknife
+    half-width. ``ValueError`` if the reference's fraction is not positive (the ratio means nothing)."""
     G, R = _rows(G), _rows(G_reference)
     if len(G) != len(R):
         raise ValueError(f"paired estimates need the same batches; got {len(G)} and {len(R)} rows")
-    return _jackknife(lambda a, b: signal_fraction(a) / signal_fraction(b), G, R)
+    _check_block(len(G), block)
+    (g, g_loo), (r, r_loo) = _block_fractions(G, block), _block_fractions(R, block)
+    if r <= 0 or (r_loo <= 0).any():
+        raise ValueError(f"the reference's signal fraction is not positive ({r:.3g}): too few batches for a ratio")
+    return g / r, _half_width(g_loo / r_loo)
 
 
 def estimator_rows(batches: Iterable[TrajectoryBatch], log_prob_fn, params, *, gamma: float,
                    state_discount: bool = False, estimators: Mapping[str, dict] = SIGNAL_ESTIMATORS,
-                   history_decay: float = 0.9, warmup: int = 10) -> dict[str, np.ndarray]:
+                   history_decay: float = PG_DEFAULTS.baseline_decay, warmup: int = 10) -> dict[str, np.ndarray]:
     """Each estimator's reward-to-go estimate (8.11) on each batch, at the given parameters: name -> ``(B, p)``.
 
     Batches are taken in order; a ``"running"`` estimator carries its
@@ -114,7 +144,7 @@ def estimator_rows(batches: Iterable[TrajectoryBatch], log_prob_fn, params, *, g
                                  history_decay=history_decay, **options)
             histories[name] = pg.history
             if index >= warmup:
-                rows[name].append(pg.grad.detach().double().numpy())
+                rows[name].append(pg.grad.detach().double().cpu().numpy())
     return {name: np.stack(r) if r else np.zeros((0, 0)) for name, r in rows.items()}
 
 
@@ -132,13 +162,14 @@ class SignalRow:
         return dict(self.__dict__)
 
 
-def signal_rows(estimates: Mapping[str, np.ndarray], reference: str = "mean (batch)") -> list[SignalRow]:
-    """:class:`SignalRow` per estimator of :func:`estimator_rows`' output, ratios to ``reference``."""
+def signal_rows(estimates: Mapping[str, np.ndarray], reference: str = "mean (batch)", block: int = 1) -> list[SignalRow]:
+    """:class:`SignalRow` per estimator of :func:`estimator_rows`' output, ratios to ``reference``,
+    intervals from the jackknife over blocks of ``block`` batches."""
     if reference not in estimates:
         raise ValueError(f"the reference estimator {reference!r} is not among {sorted(estimates)}")
     out = []
     for name, G in estimates.items():
-        f, f_ci = signal_fraction_interval(G)
-        r, r_ci = signal_ratio_interval(G, estimates[reference])
+        f, f_ci = signal_fraction_interval(G, block)
+        r, r_ci = signal_ratio_interval(G, estimates[reference], block)
         out.append(SignalRow(name, f, f_ci, r, r_ci))
     return out

@@ -200,8 +200,10 @@ class PG(EpisodicOnPolicyAlgorithm):
             warnings.warn(f"PG: an update with {batch.n} episode and baseline={self.baseline!r} has a zero gradient; "
                           "raise n_steps or n_envs", stacklevel=2)
         pg = self.policy_gradient(batch)
-        # the running baseline's sums including this update's episodes (saved with the model)
-        self.baseline_history = pg.history
+        # the running baseline's sums including this update's episodes, saved with the model's
+        # data (on the CPU, so that a file loads on any device; core moves them where it reads them)
+        h = pg.history
+        self.baseline_history = None if h is None else BaselineHistory(h.numerator.cpu(), h.denominator.cpu())
         real = batch.step_mask() > 0
         info = self._ascent_step(pg.grad, pg.layout, batch.obs[real])
         info.update(n_episodes=batch.n, batch_steps=int(real.sum()))

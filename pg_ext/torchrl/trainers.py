@@ -165,6 +165,15 @@ class PGTrainer(OnPolicyTrainer):
         validate_pg_hyperparameters(type(self).__name__, total_frames=total_frames,
                                     optim_steps_per_batch=optim_steps_per_batch, **_clipping(kwargs))
         kwargs = _no_gae(kwargs, type(self).__name__)
+        baseline = getattr(loss_module, "baseline", None)
+        estimate = {"optimal": getattr(loss_module, "optimal_estimate", None),
+                    "mean": getattr(loss_module, "mean_estimate", None)}.get(baseline)
+        running = estimate == "running"
+        if running and optim_steps_per_batch != 1:
+            # each loss call adds its batch to the running history: a second step on the same batch
+            # would count it twice and read it in its own baseline
+            raise ValueError(f"{type(self).__name__}: a running baseline estimate needs optim_steps_per_batch=1 "
+                             f"(each loss call adds its batch to the history); got {optim_steps_per_batch}")
         super().__init__(collector=collector, total_frames=total_frames, loss_module=loss_module, optimizer=None,
                          optim_steps_per_batch=optim_steps_per_batch, frame_skip=kwargs.pop("frame_skip", 1), **kwargs)
         # TorchRL's replacement of the deprecated optimizer hook: sum of loss_* entries, one step

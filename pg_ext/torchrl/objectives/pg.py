@@ -169,6 +169,13 @@ class PGLoss(_ChapterLoss):
         h = state.get("baseline_history")
         self.baseline_history = None if h is None else BaselineHistory(h["numerator"], h["denominator"])
 
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        # a state_dict from before the running baseline has no history: load it as "none yet"
+        state_dict.setdefault(prefix + "_extra_state", {"baseline_history": None})
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+
     @property
     def in_keys(self):
         k = self.tensor_keys
