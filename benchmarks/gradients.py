@@ -35,6 +35,7 @@ steps, one line per method) and ``.json`` as it ends.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shutil
@@ -192,7 +193,7 @@ def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: fl
     return {"task": task, "train_steps": train_steps, "n_batches": n_batches - warmup,
             "trajectories_per_batch": env.num_envs, "baseline_decay": decay, "jackknife_block": block, "seed": seed,
             "default_baseline": PG_DEFAULTS.baseline, "wall_s": time.perf_counter() - t0,
-            "rows": [r.as_dict() for r in rows]}
+            "rows": [dataclasses.asdict(r) for r in rows]}
 
 
 def format_suite_cell(cell: dict) -> str:
@@ -202,8 +203,8 @@ def format_suite_cell(cell: dict) -> str:
             f"({cell['wall_s']:.0f} s)")
     lines = [head, f"  {'baseline (estimate)':26s} {'signal fraction':>22s} {'x mean (batch)':>16s}"]
     for r in cell["rows"]:
-        lines.append(f"  {r['estimator']:26s} {r['fraction']:10.4f} ± {r['fraction_ci']:.4f}"
-                     f"      {r['ratio']:6.2f} ± {r['ratio_ci']:.2f}")
+        ratio = "   n/a (no signal)" if r["ratio"] is None else f"{r['ratio']:6.2f} ± {r['ratio_ci']:.2f}"
+        lines.append(f"  {r['estimator']:26s} {r['fraction']:10.4f} ± {r['fraction_ci']:.4f}      {ratio}")
     return "\n".join(lines)
 
 
@@ -214,18 +215,20 @@ def plot_suite(cells: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(cells), figsize=(3.2 * len(cells), 3.6), sharey=True, squeeze=False)
+    # one x axis per panel: the tasks' signal fractions differ by orders of magnitude
     for ax, cell in zip(axes[0], cells):
         names = [r["estimator"] for r in cell["rows"]]
-        ratio = [r["ratio"] for r in cell["rows"]]
-        ci = [r["ratio_ci"] for r in cell["rows"]]
-        ax.barh(range(len(names)), ratio, xerr=ci, color=[f"C{i}" for i in range(len(names))], capsize=3)
-        ax.axvline(1.0, color="k", lw=0.8, ls="--")
+        # the signal fraction itself (the ratios are undefined where the reference has none)
+        value = [r["fraction"] for r in cell["rows"]]
+        ci = [r["fraction_ci"] for r in cell["rows"]]
+        ax.barh(range(len(names)), value, xerr=ci, color=[f"C{i}" for i in range(len(names))], capsize=3)
+        ax.axvline(cell["rows"][0]["fraction"], color="k", lw=0.8, ls="--")
         ax.set_yticks(range(len(names)), names, fontsize=8)
         ax.invert_yaxis()
         ax.set_title(f"{cell['task'].split('/')[-1]}\n{cell['train_steps']:,} steps", fontsize=9)
-        ax.set_xlabel("signal fraction / mean (batch)'s", fontsize=8)
+        ax.set_xlabel("signal fraction |E g|² / E|g|²", fontsize=8)
     fig.suptitle(f"PG baselines at the suite's batch size ({cells[0]['trajectories_per_batch']} trajectories), "
-                 "95% jackknife intervals", fontsize=9)
+                 "95% block-jackknife intervals; dashed: mean (batch)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

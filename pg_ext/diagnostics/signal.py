@@ -4,7 +4,7 @@ At frozen parameters theta, each of B independent batches of n trajectories give
 estimate g_b of grad J per estimator (all estimators on the same batches, so their
 differences are paired). The *signal fraction* of an estimator is
 
-    |E g|^2 / E |g|^2 = |E g|^2 / (|E g|^2 + tr Cov g),
+    ``||E g||^2 / E ||g||^2 = ||E g||^2 / (||E g||^2 + tr Cov g)``,
 
 the share of an estimate's squared length that points along its expectation: 1 for a
 noiseless estimate, near 0 when noise dominates. It is invariant to the estimate's scale (the
@@ -14,7 +14,7 @@ chapter's claim for the optimal baseline b_i (8.3.1, example 2) is a smaller tr 
 same expectation, i.e. a larger signal fraction.
 
 Estimated without bias by :func:`signal_fraction`: the numerator from the pairs b != b'
-(sum_{b != b'} <g_b, g_b'> / (B (B - 1)), unbiased for |E g|^2 since the batches are
+(sum_{b != b'} <g_b, g_b'> / (B (B - 1)), unbiased for ``||E g||^2`` since the batches are
 independent; with a running baseline the rows are a martingale-difference sequence and it
 stays unbiased), the denominator from the mean squared norm. Confidence intervals by the
 jackknife over blocks of consecutive batches (a running baseline correlates its rows over
@@ -73,7 +73,7 @@ def _fraction_of_sums(total: np.ndarray, squares: float, B: int) -> float:
 
 
 def signal_fraction(G) -> float:
-    """|E g|^2 / E|g|^2 from ``G`` ``(B, p)``, one row per independent batch; unbiased numerator (pairs b != b')."""
+    """``||E g||^2 / E ||g||^2`` from ``G`` ``(B, p)``, one row per independent batch; unbiased numerator (pairs b != b')."""
     G = _rows(G)
     return _fraction_of_sums(G.sum(0), float((G * G).sum()), len(G))
 
@@ -155,21 +155,25 @@ class SignalRow:
     estimator: str
     fraction: float
     fraction_ci: float
-    ratio: float
-    ratio_ci: float
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
+    # None where the reference's fraction is not positive (no signal to compare with)
+    ratio: float | None
+    ratio_ci: float | None
 
 
 def signal_rows(estimates: Mapping[str, np.ndarray], reference: str = "mean (batch)", block: int = 1) -> list[SignalRow]:
     """:class:`SignalRow` per estimator of :func:`estimator_rows`' output, ratios to ``reference``,
-    intervals from the jackknife over blocks of ``block`` batches."""
+    intervals from the jackknife over blocks of ``block`` batches; the ratios are None where the
+    reference's signal fraction (or one of its leave-a-block-out values) is not positive."""
     if reference not in estimates:
         raise ValueError(f"the reference estimator {reference!r} is not among {sorted(estimates)}")
     out = []
     for name, G in estimates.items():
         f, f_ci = signal_fraction_interval(G, block)
-        r, r_ci = signal_ratio_interval(G, estimates[reference], block)
+        try:
+            r, r_ci = signal_ratio_interval(G, estimates[reference], block)
+        except ValueError as err:
+            if "not positive" not in str(err):
+                raise
+            r = r_ci = None
         out.append(SignalRow(name, f, f_ci, r, r_ci))
     return out
