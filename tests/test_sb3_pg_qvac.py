@@ -260,7 +260,10 @@ def test_pg_update_is_core_policy_gradient(task, baseline, returns):
     batch = _manual_batch(model.rollout_buffer, values)
     expected = policy_gradient(make_log_prob_fn(model.policy), policy_parameters(model.policy), batch,
                                baseline=baseline, form="whole" if returns == "trajectory" else "reward_to_go",
-                               gamma=model.gamma, state_discount=False)
+                               gamma=model.gamma, state_discount=False,
+                               # the default running estimate reads the earlier updates' history
+                               optimal_estimate=model.baseline_estimate, mean_estimate=model.baseline_estimate,
+                               history=model.baseline_history, history_decay=model.baseline_decay)
     before = _flat(model)
     model.train()
     torch.testing.assert_close(_flat(model) - before, lr * expected.grad, rtol=1e-4, atol=1e-6)

@@ -257,7 +257,9 @@ def test_pg_update_is_core_policy_gradient_on_other_spaces(obs_key, act_key):
     assert model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, model.n_steps)
     batch = model.rollout_buffer.trajectory_batch()
     expected = policy_gradient(make_log_prob_fn(model.policy), policy_parameters(model.policy), batch,
-                               baseline="optimal", form="reward_to_go", gamma=model.gamma, state_discount=False)
+                               baseline="optimal", form="reward_to_go", gamma=model.gamma, state_discount=False,
+                               optimal_estimate=model.baseline_estimate, history=model.baseline_history,
+                               history_decay=model.baseline_decay)
     before = _flat(model)
     model.train()
     torch.testing.assert_close(_flat(model) - before, lr * expected.grad, rtol=1e-4, atol=1e-6)

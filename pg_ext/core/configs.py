@@ -74,7 +74,9 @@ class PGConfig:
     gamma: float = 0.99
     baseline: str = "optimal"
     returns: str = "reward_to_go"
-    baseline_estimate: str = "batch"
+    # from the earlier updates' episodes: at 4 episodes per update an in-batch b_i is too noisy
+    # (python -m benchmarks.gradients --suite; issue #20)
+    baseline_estimate: str = "running"
     # the running estimate's memory: earlier batches' moments weigh decay^age (about 1 / (1 - decay) batches)
     baseline_decay: float = 0.9
     # every step weighs alike (the usual practice), not by the gamma^k of (8.11)'s discounted visitation

@@ -53,8 +53,9 @@ class PG(EpisodicOnPolicyAlgorithm):
     only. The values used in an update come from the critic *before* it sees that
     update's episodes, which keeps the baseline independent of them.
 
-    The mean and optimal baselines need at least two episodes per update (with one, the
-    batch baseline equals the episode's own return and the estimate is zero).
+    A batch-estimated mean or optimal baseline needs at least two episodes per update (with
+    one, it equals the episode's own return and the estimate is zero); the default running
+    estimate reads the earlier updates' episodes, so only its first update needs two.
 
     Spaces: those of SB3's A2C and PPO -- actions ``Box`` (any shape), ``Discrete``,
     ``MultiDiscrete``, ``MultiBinary``; observations the same and ``Dict`` (the docs'
@@ -86,9 +87,9 @@ class PG(EpisodicOnPolicyAlgorithm):
     :param returns: ``"reward_to_go"`` (8.11, 8.12) or ``"trajectory"`` (8.8)
     :param baseline_estimate: how the mean/optimal baselines are estimated:
         ``"batch"`` (the chapter's, from the same episodes), ``"leave_one_out"`` (episode
-        j's from the others; unbiased), ``"running"`` (from the earlier updates' episodes,
-        decayed by ``baseline_decay``; unbiased given the past; the first update uses its own,
-        see :class:`pg_ext.core.score.BaselineHistory`)
+        j's from the others; unbiased), ``"running"`` (the default: from the earlier updates'
+        episodes, decayed by ``baseline_decay``; unbiased given the past; the first update uses
+        its own, see :class:`pg_ext.core.score.BaselineHistory`)
     :param baseline_decay: the running estimate's memory: an earlier update's episodes weigh
         ``baseline_decay ** age`` (about ``1 / (1 - baseline_decay)`` updates)
     :param state_discount: weigh step k by gamma^k, the discounted state visitation of

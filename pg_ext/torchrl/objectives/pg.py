@@ -95,7 +95,7 @@ class PGLoss(_ChapterLoss):
             batches' decayed sums, unbiased given the past; the first batch uses its own) --
             see :func:`~pg_ext.core.score.policy_gradient`.
         mean_estimate (str): the same choice for the mean baseline. Both default to SB3
-            PG's ``baseline_estimate``.
+            PG's ``baseline_estimate``, ``"running"``.
         baseline_decay (float): a ``"running"`` estimate's memory: a batch ``age`` calls ago
             weighs ``baseline_decay ** age``. The history (:attr:`baseline_history`, a
             :class:`~pg_ext.core.score.BaselineHistory`) lives on the loss and is saved in its
