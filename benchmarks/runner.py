@@ -182,6 +182,11 @@ def append_records(path: Path, records: list[dict[str, Any]]) -> None:
     _replace(path, old + new)
 
 
+def rewrite_records(path: Path, records: list[dict[str, Any]]) -> None:
+    """Replace ``path``'s records with ``records`` in one atomic write (``merge --replace``)."""
+    _replace(path, b"".join(json.dumps(r, default=_json_default).encode() + b"\n" for r in records))
+
+
 def _replace(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a temporary file in its folder, fsynced, renamed over it."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -266,6 +266,33 @@ def test_merge_takes_new_ok_records_once_and_the_suite_then_skips_them(tmp_path)
         merge(into, [tmp_path / "missing"])
 
 
+def test_merge_replace_moves_the_superseded_records_aside(tmp_path):
+    from benchmarks.merge import SUPERSEDED, merge
+    from benchmarks.runner import append_record
+
+    def record(key, value, status="ok"):
+        algo, task, seed, budget = key.split("|")
+        return {"key": key, "algorithm": algo, "task": task, "seed": int(seed), "budget": int(budget),
+                "status": status, "final_return": value}
+
+    into, rerun = tmp_path / "full", tmp_path / "rerun"
+    for seed in (0, 1):
+        append_record(into / "runs.jsonl", record(f"sb3/PG-mean|lqr/dean|{seed}|400", -10.0 - seed))
+    append_record(into / "runs.jsonl", record("random|lqr/dean|0|400", -50.0))
+    append_record(rerun / "runs.jsonl", record("sb3/PG-mean|lqr/dean|1|400", -5.0))
+    append_record(rerun / "runs.jsonl", record("sb3/PG-mean|lqr/dean|2|400", -6.0))  # a new seed
+    append_record(rerun / "runs.jsonl", record("sb3/PG-mean|lqr/dean|0|400", -1.0, status="error"))
+    assert merge(into, [rerun], replace=True) == (2, 1)
+    kept = {r["key"]: r["final_return"] for r in load_records(into / "runs.jsonl")}
+    assert kept == {"sb3/PG-mean|lqr/dean|0|400": -10.0, "random|lqr/dean|0|400": -50.0,
+                    "sb3/PG-mean|lqr/dean|1|400": -5.0, "sb3/PG-mean|lqr/dean|2|400": -6.0}
+    old = load_records(into / SUPERSEDED)  # the failed rerun of seed 0 supersedes nothing
+    assert [(r["key"], r["final_return"]) for r in old] == [("sb3/PG-mean|lqr/dean|1|400", -11.0)]
+    assert old[0]["superseded_at"]
+    # without --replace the same merge takes nothing new
+    assert merge(into, [rerun]) == (0, 3)
+
+
 def test_qvac_advantage_diagnostic_names_bad_arguments(capsys):
     from benchmarks import qvac_advantage as qa
 
