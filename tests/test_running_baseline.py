@@ -239,3 +239,28 @@ def test_pgtrainer_refuses_a_running_baseline_with_several_steps_per_batch():
     with pytest.raises(ValueError, match="running baseline estimate needs optim_steps_per_batch=1"):
         PGTrainer(collector=None, total_frames=1000, loss_module=loss, optimizer=torch.optim.Adam(head.parameters()),
                   optim_steps_per_batch=2)
+
+
+def test_the_diagnostics_optimal_on_the_running_mean_is_core_optimal_on_those_values():
+    from pg_ext.diagnostics.signal import SIGNAL_ESTIMATORS
+
+    K, sigma = 0.5 * DEAN.optimal_gain(), 0.3
+    lp, params = _lqr_policy(K, sigma)
+    batches = list(_lqr_batches(K, sigma, 3))
+    name = "mean + optimal (running)"
+    G = estimator_rows(batches, lp, params, gamma=1.0, estimators={name: SIGNAL_ESTIMATORS[name]},
+                       history_decay=0.5, warmup=0)
+    common = dict(form="reward_to_go", gamma=1.0, state_discount=False, history_decay=0.5)
+    # by hand: the per-step mean of the two earlier batches (decayed), then b_i on top of it
+    means, optimal = None, None
+    for batch in batches:
+        m = policy_gradient(lp, params, batch, baseline="mean", mean_estimate="running", history=means, **common)
+        means = m.history
+        with_values = TrajectoryBatch(batch.obs, batch.actions, batch.rewards, values=m.baseline, dtype=torch.float64)
+        pg = policy_gradient(lp, params, with_values, baseline="optimal", optimal_estimate="running",
+                             history=optimal, **common)
+        optimal = pg.history
+    np.testing.assert_allclose(G[name][-1], pg.grad.numpy(), rtol=1e-10)
+    # the values of the third batch are the first two batches' per-step mean, decayed
+    w = [step_weights(b, "reward_to_go", 1.0, False) for b in batches[:2]]
+    torch.testing.assert_close(m.baseline[0], (0.5 * w[0].sum(0) + w[1].sum(0)) / (0.5 * 4 + 4))

@@ -30,6 +30,7 @@ batches in order and drops the first ``warmup`` batches of every estimator alike
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -55,6 +56,9 @@ SIGNAL_ESTIMATORS: dict[str, dict] = {
     "optimal (batch)": {"baseline": "optimal", "optimal_estimate": "batch"},
     "optimal (leave-one-out)": {"baseline": "optimal", "optimal_estimate": "leave_one_out"},
     "optimal (running)": {"baseline": "optimal", "optimal_estimate": "running"},
+    # b_i fitted to what the per-step running mean leaves: that mean as a time-only v(x_k)
+    # (the finite-horizon value depends on the time to go), the optimal constant on top (8.10)
+    "mean + optimal (running)": {"baseline": "optimal", "optimal_estimate": "running", "on_running_mean": True},
 }
 
 
@@ -136,12 +140,20 @@ def estimator_rows(batches: Iterable[TrajectoryBatch], log_prob_fn, params, *, g
     no or little history there).
     """
     histories: dict[str, BaselineHistory | None] = dict.fromkeys(estimators)
+    mean_histories: dict[str, BaselineHistory | None] = dict.fromkeys(estimators)
     rows: dict[str, list[np.ndarray]] = {name: [] for name in estimators}
+    common = dict(form="reward_to_go", gamma=gamma, state_discount=state_discount, history_decay=history_decay)
     for index, batch in enumerate(batches):
         for name, options in estimators.items():
-            pg = policy_gradient(log_prob_fn, params, batch, form="reward_to_go", gamma=gamma,
-                                 state_discount=state_discount, history=histories[name],
-                                 history_decay=history_decay, **options)
+            options = dict(options)
+            this = batch
+            if options.pop("on_running_mean", False):
+                # the running per-step mean (earlier batches only) as the batch's values
+                mean = policy_gradient(log_prob_fn, params, batch, baseline="mean", mean_estimate="running",
+                                       history=mean_histories[name], **common)
+                this = dataclasses.replace(batch, values=mean.baseline, dtype=batch.obs.dtype)
+                mean_histories[name] = mean.history
+            pg = policy_gradient(log_prob_fn, params, this, history=histories[name], **common, **options)
             histories[name] = pg.history
             if index >= warmup:
                 rows[name].append(pg.grad.detach().double().cpu().numpy())
