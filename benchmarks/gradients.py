@@ -224,9 +224,9 @@ def plot_suite(cells: list[dict], path: Path) -> None:
         ax.barh(range(len(names)), value, xerr=ci, color=[f"C{i}" for i in range(len(names))], capsize=3)
         ax.axvline(cell["rows"][0]["fraction"], color="k", lw=0.8, ls="--")
         ax.set_yticks(range(len(names)), names, fontsize=8)
-        ax.invert_yaxis()
         ax.set_title(f"{cell['task'].split('/')[-1]}\n{cell['train_steps']:,} steps", fontsize=9)
         ax.set_xlabel("signal fraction |E g|² / E|g|²", fontsize=8)
+    axes[0][0].invert_yaxis()  # the first estimator on top (the y axis is shared: invert it once)
     fig.suptitle(f"PG baselines at the suite's batch size ({cells[0]['trajectories_per_batch']} trajectories), "
                  "95% block-jackknife intervals; dashed: mean (batch)", fontsize=9)
     fig.tight_layout()

@@ -431,19 +431,16 @@ class BaselineHistory:
     numerator: torch.Tensor
     denominator: torch.Tensor
 
-    def updated(self, numerator: torch.Tensor, denominator: torch.Tensor, decay: float) -> BaselineHistory:
-        """``decay`` times this history plus one more batch's sums (time axes padded to the longer)."""
-        return BaselineHistory(*(_padded_sum(decay * old, new)
-                                 for old, new in ((self.numerator, numerator), (self.denominator, denominator))))
-
     @classmethod
     def of(cls, numerator: torch.Tensor, denominator: torch.Tensor, previous: BaselineHistory | None,
            decay: float) -> BaselineHistory:
-        """The history after one batch: its sums, plus ``decay`` times ``previous`` if any."""
+        """The history after one batch: its sums, plus ``decay`` times ``previous`` if any (on the
+        sums' device and dtype; time axes padded to the longer)."""
+        numerator, denominator = numerator.detach(), denominator.detach()
         if previous is None:
-            return cls(numerator.detach(), denominator.detach())
-        previous = cls(previous.numerator.to(numerator), previous.denominator.to(denominator))
-        return previous.updated(numerator.detach(), denominator.detach(), decay)
+            return cls(numerator, denominator)
+        return cls(_padded_sum(decay * previous.numerator.to(numerator), numerator),
+                   _padded_sum(decay * previous.denominator.to(denominator), denominator))
 
 
 def _padded_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -451,7 +448,7 @@ def _padded_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     if a.shape[-1] != b.shape[-1]:
         n = max(a.shape[-1], b.shape[-1])
         a, b = _leading_pad(a, n), _leading_pad(b, n)
-    return a.to(b.dtype) + b
+    return a + b
 
 
 def _check_history(history: BaselineHistory | None, size: int | None, what: str) -> None:
