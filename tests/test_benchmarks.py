@@ -360,7 +360,9 @@ def test_the_random_search_papers_settings_build_both_lsrs_faces(task, ars):
         (n, b, alpha, nu, -shift)
     import inspect
 
-    torchrl_keywords = set(inspect.signature(TorchRLLSRS).parameters)
+    from pg_ext.torchrl.search import SEARCH_OPTION_DEFAULTS
+
+    torchrl_keywords = set(inspect.signature(TorchRLLSRS).parameters) | set(SEARCH_OPTION_DEFAULTS)
     assert set(hyperparameters("torchrl/LSRS", task)) - {"n_envs"} <= torchrl_keywords
 
 

@@ -416,3 +416,50 @@ def test_load_from_a_file_object_leaves_it_readable(saved):
         assert f.tell() == 0
         assert isinstance(CEM.load(f), CEM)
 
+
+
+# ---- the keywords after the method's hyperparameters: defaults set once, unknown names refused (issue #19)
+
+def _torchrl_search(cls, **options):
+    from pg_ext.torchrl import make_batched_env
+
+    env = make_batched_env(PENDULUM, 2, seed=0)
+    policy = TensorDictModule(nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+    return cls(policy, env, progress_bar=False, **options)
+
+
+@pytest.mark.parametrize("build, typo, hint", [
+    (lambda **kw: CEM("LinearPolicy", PENDULUM, **kw), "n_wrkers", "n_workers"),
+    (lambda **kw: LSRS("LinearPolicy", PENDULUM, **kw), "tensorboard_logs", "tensorboard_log"),
+    (lambda **kw: PG("MlpPolicy", PENDULUM, **kw), "sed", "seed"),
+    (lambda **kw: QVAC("MlpPolicy", PENDULUM, **kw), "critic_learnig_rate", "critic_learning_rate"),
+    (lambda **kw: _torchrl_search(TorchRLLSRS, **kw), "backnd", "backend"),
+    (lambda **kw: _torchrl_search(TorchRLCEM, **kw), "observation_keys", "observation_key"),
+], ids=["sb3-CEM", "sb3-LSRS", "sb3-PG", "sb3-QVAC", "torchrl-LSRS", "torchrl-CEM"])
+def test_an_unknown_keyword_is_a_type_error_naming_the_closest_argument(build, typo, hint):
+    with pytest.raises(TypeError, match=rf"__init__\(\) got an unexpected keyword argument '{typo}'; did you mean "
+                                        rf"'{hint}'\?"):
+        build(**{typo: 1})
+
+
+def test_the_keywords_after_the_hyperparameters_take_their_defaults_from_one_table():
+    """SB3's own arguments and the evaluation options are defaulted once (a table per face), not per class."""
+    from pg_ext.sb3._env import SB3_ARGUMENT_DEFAULTS
+    from pg_ext.sb3._population_glue import SEARCH_ARGUMENT_DEFAULTS
+    from pg_ext.torchrl.search import SEARCH_OPTION_DEFAULTS
+
+    for model in (CEM("LinearPolicy", PENDULUM), LSRS("LinearPolicy", PENDULUM)):
+        assert (model.n_workers, model.backend, model.evaluation, model.worker_timeout) == tuple(
+            SEARCH_ARGUMENT_DEFAULTS[k] for k in ("n_workers", "backend", "evaluation", "worker_timeout"))
+        assert model.device.type == SEARCH_ARGUMENT_DEFAULTS["device"] == "cpu"
+        assert model._stats_window_size == SB3_ARGUMENT_DEFAULTS["stats_window_size"]
+    for model in (PG("MlpPolicy", PENDULUM), QVAC("MlpPolicy", PENDULUM)):
+        assert (model.seed, model.verbose, model.tensorboard_log) == (None, 0, None)
+        assert model._stats_window_size == SB3_ARGUMENT_DEFAULTS["stats_window_size"]
+    given = PG("MlpPolicy", PENDULUM, seed=7, stats_window_size=5, _init_setup_model=False)
+    assert (given.seed, given._stats_window_size) == (7, 5) and not hasattr(given, "policy")  # not set up
+    for cls in (TorchRLLSRS, TorchRLCEM):
+        search = _torchrl_search(cls)
+        assert (search.seed, search.observation_key, search.log_interval) == tuple(
+            SEARCH_OPTION_DEFAULTS[k] for k in ("seed", "observation_key", "log_interval"))
+        assert _torchrl_search(cls, seed=5).seed == 5

@@ -1,7 +1,7 @@
 """QVACTrainer.from_env on Pendulum: the chapter's actor-critic loop as a TorchRL trainer (docs/torchrl.rst)."""
 
 import torch
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torch.distributions import Normal
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
@@ -12,11 +12,13 @@ torch.manual_seed(0)
 env = make_batched_env("classic/Pendulum-v1", 4, seed=0)
 obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
 
-actor = ProbabilisticActor(
-    TensorDictModule(nn.Sequential(MLP(in_features=obs_dim, out_features=act_dim, num_cells=[64, 64]),
-                                   AddStateIndependentNormalScale(act_dim, scale_mapping="exp")),
-                     in_keys=["observation"], out_keys=["loc", "scale"]),
-    in_keys=["loc", "scale"], distribution_class=Normal, spec=env.full_action_spec[env.action_key])
+# the actor's scale depends on the state here (NormalParamExtractor splits the MLP's 2 x act_dim outputs
+# into loc and a softplus scale); docs/examples/torchrl_pg.py shows a state-independent one
+policy_net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[64, 64]),
+                           NormalParamExtractor())
+actor = ProbabilisticActor(TensorDictModule(policy_net, in_keys=["observation"], out_keys=["loc", "scale"]),
+                           in_keys=["loc", "scale"], distribution_class=Normal,
+                           spec=env.full_action_spec[env.action_key])
 q = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[64, 64]),
                   in_keys=["observation", "action"])  # q(x, u) reads the action
 v = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=[64, 64]), in_keys=["observation"])

@@ -50,6 +50,13 @@ from .jobs import (
     representable,
 )
 
+__all__ = [
+    "ENVS_PER_WORKER", "EvaluationStopped", "InProcessEvaluator", "IterationOutcome", "PopulationEvaluator",
+    "ProcessPoolEvaluator", "WorkItem", "WorkerTimeLimit", "check_worker_spaces", "describe_failure", "env_factory",
+    "evaluate_jobs", "exit_with_parent", "pin_one_thread", "population_obs_dim", "run_iteration", "run_work_item",
+    "solution_of", "split_jobs",
+]
+
 #: Envs a worker steps together, by default: a pool step's batched work (policy, state sums,
 #: normalisation) is shared by that many env steps (compare with ``python -m benchmarks.throughput
 #: --n-envs N``). Results do not depend on it.
@@ -356,7 +363,7 @@ class EvaluationStopped(Exception):
 # ------------------------------------------------------------------------------------
 
 
-def _env_factory(env_spec) -> Callable[[], Any]:
+def env_factory(env_spec) -> Callable[[], Any]:
     """A picklable env builder from a pg_ext task id, a gymnasium id or a callable."""
     if callable(env_spec):
         return env_spec
@@ -588,7 +595,7 @@ class ProcessPoolEvaluator:
         self._limit = WorkerTimeLimit(timeout)
         if not (isinstance(startup_timeout, (int, float)) and math.isfinite(startup_timeout) and startup_timeout > 0):
             raise ValueError(f"startup_timeout must be a positive number of seconds; got {startup_timeout!r}")
-        self._factory = _env_factory(env_spec)
+        self._factory = env_factory(env_spec)
         self.head = head
         self.n_workers = int(n_workers)
         self.envs_per_worker = envs_per_worker

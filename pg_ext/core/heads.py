@@ -22,6 +22,8 @@ import numpy as np
 
 from .spaces import ActionDecoder, action_decoder, box_decoder, discrete_decoder, observation_encoder
 
+__all__ = ["LinearPolicyHead", "TorchPolicyHead", "make_linear_head"]
+
 # ------------------------------------------------------------------------------------
 # Policies evaluated in batch: parameters (n, p) and observations (n, d) -> actions
 # ------------------------------------------------------------------------------------

@@ -29,6 +29,12 @@ import numpy as np
 from .normalization import RunningObservationStats, merge_moments
 from .search import SharedNoise
 
+__all__ = [
+    "EPISODE_STEP_LIMIT", "FLOAT32_MAX", "Candidate", "EpisodeAccumulator", "EvaluationError", "Job", "JobResult",
+    "Normalizer", "Population", "PopulationResult", "StateMoments", "assemble", "check_divergence",
+    "describe_reward", "make_jobs", "never_ends", "representable",
+]
+
 # A state or reward beyond float32's range counts as non-finite whatever the env's dtype:
 # TorchRL envs usually hand out float32 (DoubleToFloat), where such a value is inf, so a
 # float64 rollout (SB3, gymnasium) and a float32 one agree on which candidates diverged.

@@ -34,78 +34,12 @@ names (the import path callers use): :mod:`pg_ext.core.heads` (the batched polic
 iteration driver).
 """
 
-from .evaluators import (
-    EvaluationStopped,
-    InProcessEvaluator,
-    IterationOutcome,
-    PopulationEvaluator,
-    ProcessPoolEvaluator,
-    WorkerTimeLimit,
-    WorkItem,
-    _env_factory,
-    _TaskOrGymEnv,
-    _worker_main,
-    check_worker_spaces,
-    describe_failure,
-    evaluate_jobs,
-    exit_with_parent,
-    pin_one_thread,
-    population_obs_dim,
-    run_iteration,
-    run_work_item,
-    solution_of,
-    split_jobs,
-)
-from .heads import LinearPolicyHead, TorchPolicyHead, make_linear_head
-from .jobs import (
-    Candidate,
-    EpisodeAccumulator,
-    EvaluationError,
-    Job,
-    JobResult,
-    Normalizer,
-    Population,
-    PopulationResult,
-    StateMoments,
-    assemble,
-    check_divergence,
-    make_jobs,
-)
+# the facade: every public name of the three modules, as each module's __all__ lists it
+from . import evaluators as _evaluators
+from . import heads as _heads
+from . import jobs as _jobs
+from .evaluators import *  # noqa: F403
+from .heads import *  # noqa: F403
+from .jobs import *  # noqa: F403
 
-__all__ = [
-    "Candidate",
-    "EpisodeAccumulator",
-    "EvaluationError",
-    "EvaluationStopped",
-    "InProcessEvaluator",
-    "IterationOutcome",
-    "Job",
-    "JobResult",
-    "LinearPolicyHead",
-    "Normalizer",
-    "Population",
-    "PopulationEvaluator",
-    "PopulationResult",
-    "ProcessPoolEvaluator",
-    "StateMoments",
-    "TorchPolicyHead",
-    "WorkItem",
-    "WorkerTimeLimit",
-    "_TaskOrGymEnv",
-    "_env_factory",
-    "_worker_main",
-    "assemble",
-    "check_divergence",
-    "check_worker_spaces",
-    "describe_failure",
-    "evaluate_jobs",
-    "exit_with_parent",
-    "make_jobs",
-    "make_linear_head",
-    "pin_one_thread",
-    "population_obs_dim",
-    "run_iteration",
-    "run_work_item",
-    "solution_of",
-    "split_jobs",
-]
+__all__ = [*_heads.__all__, *_jobs.__all__, *_evaluators.__all__]

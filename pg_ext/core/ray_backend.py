@@ -34,7 +34,7 @@ from .population import (
     PopulationResult,
     WorkerTimeLimit,
     WorkItem,
-    _env_factory,
+    env_factory,
     assemble,
     describe_failure,
     make_jobs,
@@ -207,7 +207,7 @@ class RayEvaluator:
         if not (isinstance(num_cpus, (int, float)) and not isinstance(num_cpus, bool) and num_cpus >= 0):
             raise ValueError(f"num_cpus must be a number >= 0; got {num_cpus!r}")
         self._limit = WorkerTimeLimit(timeout)
-        self._factory = _env_factory(env_spec)
+        self._factory = env_factory(env_spec)
         self.head, self.n_workers, self.envs_per_worker = head, int(n_workers), int(envs_per_worker)
         self.task = task or (env_spec if isinstance(env_spec, str) else getattr(env_spec, "__name__", "env"))
         self.retry, self.spaces, self.startup_timeout = bool(retry), spaces, float(startup_timeout)

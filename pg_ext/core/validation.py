@@ -26,7 +26,9 @@ parameter the user wrote.
 
 from __future__ import annotations
 
+import difflib
 import functools
+import inspect
 import math
 import numbers
 from dataclasses import dataclass
@@ -36,8 +38,17 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 __all__ = [
-    "Rule", "check_bool", "check_choice", "check_float", "check_int", "pg_rules", "qvac_rules",
-    "validate_hyperparameters", "validate_pg_hyperparameters", "validate_qvac_hyperparameters",
+    "Rule",
+    "check_bool",
+    "check_choice",
+    "check_float",
+    "check_int",
+    "keyword_arguments",
+    "pg_rules",
+    "qvac_rules",
+    "validate_hyperparameters",
+    "validate_pg_hyperparameters",
+    "validate_qvac_hyperparameters",
 ]
 
 # SB3 PG's ``returns`` and QVAC's ``rollout`` / ``critic_target``: defined here so every face reads one list
@@ -48,6 +59,21 @@ CONSISTENCY_DETACH = (None, "q", "v")
 
 
 # ------------------------------------------------------------------------------ helpers
+
+
+def keyword_arguments(cls: type, given: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """The keywords an ``__init__`` took in ``**`` (``given``) over their ``defaults``.
+
+    A name that is not one of them is the ``TypeError`` Python raises for an unknown keyword,
+    with the closest of the class's own names as a hint.
+    """
+    for name in given:
+        if name not in defaults:
+            known = [*inspect.signature(cls.__init__).parameters, *defaults]
+            close = difflib.get_close_matches(name, known, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {name!r}{hint}")
+    return {**defaults, **given}
 
 
 def _prefix(owner: str | None) -> str:

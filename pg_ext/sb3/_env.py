@@ -22,7 +22,7 @@ import io
 import json
 import zipfile
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypedDict
 
 import gymnasium as gym
 from gymnasium import spaces
@@ -69,6 +69,26 @@ def check_options(owner: str, **values: Any) -> dict[str, Any]:
 
 # the arguments of every pg_ext algorithm's constructor that SB3's BaseAlgorithm.__init__ takes as they are given
 BASE_ALGORITHM_ARGUMENTS = ("policy_kwargs", "stats_window_size", "tensorboard_log", "verbose", "seed", "device")
+
+
+class SB3Arguments(TypedDict, total=False):
+    """SB3's own constructor arguments, which every pg_ext algorithm takes as keywords after the method's
+    hyperparameters (``**sb3_arguments``); their defaults are :data:`SB3_ARGUMENT_DEFAULTS`, set once here
+    rather than in each class's signature."""
+
+    policy_kwargs: dict[str, Any] | None
+    stats_window_size: int
+    tensorboard_log: str | None
+    verbose: int
+    seed: int | None
+    device: Any  # th.device | str
+    _init_setup_model: bool
+
+
+SB3_ARGUMENT_DEFAULTS: dict[str, Any] = {"policy_kwargs": None, "stats_window_size": 100, "tensorboard_log": None,
+                                         "verbose": 0, "seed": None, "device": "auto", "_init_setup_model": True}
+
+
 
 
 def base_algorithm_arguments(arguments: Mapping[str, Any]) -> dict[str, Any]:

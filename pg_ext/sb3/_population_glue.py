@@ -58,9 +58,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
-from pg_ext.core.evaluators import PoolSteps
+from pg_ext.core.evaluators import ENVS_PER_WORKER, PoolSteps
 from pg_ext.core.jobs import EPISODE_STEP_LIMIT, never_ends, representable
 from pg_ext.core.ray_backend import BACKENDS, RayEvaluator, check_address, require_ray
+from pg_ext.core.validation import keyword_arguments
 from pg_ext.core.spaces import ACTION_SPACES, observation_encoder
 from pg_ext.core.population import (
     EpisodeAccumulator,
@@ -78,18 +79,73 @@ from pg_ext.core.population import (
     solution_of,
 )
 
-from ._env import TaskIdsAndSavedBy, algorithm_name, attach_env, base_algorithm_arguments, check_options
+from ._env import (
+    SB3_ARGUMENT_DEFAULTS,
+    SB3Arguments,
+    TaskIdsAndSavedBy,
+    algorithm_name,
+    attach_env,
+    base_algorithm_arguments,
+    check_options,
+)
 from .policies import LinearPolicy, MlpPolicy, SearchPolicy
 
 EVALUATION_MODES = ("auto", "envs", "vec_env")
 
 SelfPopulationAlgorithm = TypeVar("SelfPopulationAlgorithm", bound="PopulationAlgorithm")
 
-# the SB3-side options of CEM's and LSRS's constructors that say how populations are evaluated; each is an attribute
-_EVALUATION_OPTIONS = ("n_workers", "envs_per_worker", "worker_env", "worker_timeout", "backend", "ray_address",
-                       "evaluation")
+# the SB3-side options of CEM's and LSRS's constructors that say how populations are evaluated, with their
+# defaults (EVALUATION_PARAMS_DOC says what each means); each becomes an attribute
+EVALUATION_OPTION_DEFAULTS: dict[str, Any] = {"n_workers": 1, "envs_per_worker": ENVS_PER_WORKER, "worker_env": None,
+                                              "worker_timeout": None, "backend": "local", "ray_address": None,
+                                              "evaluation": "auto"}
+_EVALUATION_OPTIONS = tuple(EVALUATION_OPTION_DEFAULTS)
+# every keyword CEM and LSRS take after the method's hyperparameters; device "cpu": populations run there
+SEARCH_ARGUMENT_DEFAULTS: dict[str, Any] = {**SB3_ARGUMENT_DEFAULTS, "device": "cpu", **EVALUATION_OPTION_DEFAULTS}
+
+
+class SearchArguments(SB3Arguments, total=False):
+    """CEM's and LSRS's keywords after the method's hyperparameters (``**options``): SB3's own arguments and
+    how populations are evaluated; their defaults are :data:`SEARCH_ARGUMENT_DEFAULTS`."""
+
+    n_workers: int
+    envs_per_worker: int
+    worker_env: str | Callable[[], Any] | None
+    worker_timeout: float | None
+    backend: str
+    ray_address: str | None
+    evaluation: str
 # the SB3-side options _env.check_options checks
 _CHECKED_OPTIONS = ("n_workers", "envs_per_worker", "worker_timeout", "stats_window_size", "seed", "verbose")
+
+# the docs of the SB3 search classes' evaluation options (CEM's and LSRS's, one text)
+EVALUATION_PARAMS_DOC = """:param n_workers: 0 or 1: evaluate in this process; > 1: in that many worker
+        processes (:class:`pg_ext.core.population.ProcessPoolEvaluator`), which need
+        ``env`` given as an id or ``worker_env``
+    :param envs_per_worker: envs each worker steps together
+    :param worker_env: what the workers build their envs from: a task id, gymnasium id or
+        picklable factory (default: ``env`` when it is an id)
+    :param worker_timeout: seconds a worker process may take for its share of one population
+        before it counts as stuck, is killed and the search raises ``EvaluationError`` naming
+        it; None: ``max(60, 10 x`` the slowest population so far``)``, 600 s for the first
+    :param backend: ``"local"``: this process or ``n_workers`` worker processes;
+        ``"ray"``: ``n_workers`` Ray actors (:class:`pg_ext.core.ray_backend.RayEvaluator`,
+        ``pip install 'pg-ext[ray]'``) on the cluster at ``ray_address``, each building
+        ``envs_per_worker`` envs from ``worker_env``; only seeds, returns and state
+        statistics travel, and the same seed gives the same parameters as the local paths.
+        Logged: ``train/bytes_sent``, ``train/bytes_received`` per iteration
+    :param ray_address: the Ray cluster for ``backend="ray"``: None starts (or joins) a
+        Ray on this machine; ``"auto"``, ``"host:port"`` or ``"ray://host:port"`` connect
+    :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
+        seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``"""
+
+# and of SB3's own arguments, as the search classes take them
+SEARCH_SB3_PARAMS_DOC = """:param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``
+    :param tensorboard_log: directory for TensorBoard logs (None: none)
+    :param seed: seed of the search (its random draws and env seeds) and of the envs
+    :param verbose: 0 none, 1 training information, 2 debug
+    :param device: must be the CPU (populations are evaluated there); kept for SB3's signature
+    :param _init_setup_model: whether to build the policy and searcher now"""
 
 
 def _batch_of_one(obs: Any) -> Any:
@@ -321,8 +377,9 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
     #: the hyperparameter that is SB3's ``learning_rate`` (logged, scheduled); None: 0
     _learning_rate_name: ClassVar[str | None] = None
 
-    def _init_search(self, arguments: dict[str, Any]) -> None:
-        """The constructor of CEM and LSRS, from the arguments of their ``__init__`` (its ``locals()``).
+    def _init_search(self, arguments: dict[str, Any], options: dict[str, Any]) -> None:
+        """The constructor of CEM and LSRS, from the arguments of their ``__init__`` (its ``locals()``) and
+        the keywords it took in ``**options`` (:class:`SearchArguments`, defaults :data:`SEARCH_ARGUMENT_DEFAULTS`).
 
         Invalid hyperparameters fail before any env is built: :func:`pg_ext.sb3._env.check_options`
         checks the SB3 side's, the core config (:meth:`_config`, a schedule at its start value)
@@ -331,6 +388,7 @@ class PopulationAlgorithm(TaskIdsAndSavedBy, BaseAlgorithm):
         given), and so does each evaluation option; then the policy and searcher are built unless
         ``_init_setup_model=False``.
         """
+        arguments = {**arguments, **keyword_arguments(type(self), options, SEARCH_ARGUMENT_DEFAULTS)}
         check_options(type(self).__name__, **{name: arguments[name] for name in _CHECKED_OPTIONS})
         config = self._config(1.0, arguments)
         fields = {f.name for f in dataclasses.fields(config)}

@@ -2,24 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-from collections.abc import Callable
+from typing import ClassVar
 
-import gymnasium as gym
 import numpy as np
-import torch as th
+from typing_extensions import Unpack
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from pg_ext.core.evaluators import ENVS_PER_WORKER
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.search import extra_noise_schedule
 from pg_ext.core.searchers import CEMConfig, CEMSearcher
 
-from ._population_glue import PopulationAlgorithm
+from ._population_glue import EVALUATION_PARAMS_DOC, SEARCH_SB3_PARAMS_DOC, PopulationAlgorithm, SearchArguments
 from .policies import SearchPolicy
 
 class CEM(PopulationAlgorithm):
-    """
+    __doc__ = """
     The cross-entropy method: the chapter's section 8.2 and its update (8.7), with the
     noisy-CEM extra variance of Szita & Lorincz 2006 ("Learning Tetris using the noisy
     cross-entropy method", Neural Computation 18(12)).
@@ -81,34 +78,11 @@ class CEM(PopulationAlgorithm):
         not depend on the workers); the next iteration's statistics are the same either way
     :param reward_offset: added to every reward in the search objective (e.g. -1 to
         cancel Hopper's alive bonus); logged episode returns stay raw
-    :param n_workers: 0 or 1: evaluate in this process; > 1: in worker processes, which
-        need ``env`` given as an id or ``worker_env``
-    :param envs_per_worker: envs each worker steps together
-    :param worker_env: what the workers build their envs from: a task id, gymnasium id or
-        picklable factory (default: ``env`` when it is an id)
-    :param worker_timeout: seconds a worker process may take for its share of one population
-        before it counts as stuck, is killed and the search raises ``EvaluationError`` naming
-        it; None: ``max(60, 10 x`` the slowest population so far``)``, 600 s for the first
-    :param backend: ``"local"``: this process or ``n_workers`` worker processes;
-        ``"ray"``: ``n_workers`` Ray actors (:class:`pg_ext.core.ray_backend.RayEvaluator`,
-        ``pip install 'pg-ext[ray]'``) on the cluster at ``ray_address``, each building
-        ``envs_per_worker`` envs from ``worker_env``; only seeds, returns and state
-        statistics travel, and the same seed gives the same parameters as the local paths.
-        Logged: ``train/bytes_sent``, ``train/bytes_received`` per iteration
-    :param ray_address: the Ray cluster for ``backend="ray"``: None starts (or joins) a
-        Ray on this machine; ``"auto"``, ``"host:port"`` or ``"ray://host:port"`` connect
-    :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
-        seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``
+    """ + EVALUATION_PARAMS_DOC + """
     :param zero_policy: start the mean at 0 instead of the policy's initial weights
     :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``activation_fn``,
         ``bias``, ``squash_output``)
-    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``
-    :param tensorboard_log: directory for TensorBoard logs (None: none)
-    :param seed: seed of the search (samples and env seeds) and of the envs
-    :param verbose: 0 none, 1 training information, 2 debug
-    :param device: must be the CPU (populations are evaluated there); kept for SB3's signature
-    :param _init_setup_model: whether to build the policy and searcher now
-    """
+    """ + SEARCH_SB3_PARAMS_DOC
 
     _algorithm_name: ClassVar[str] = "CEM"  # what save() records and load() checks
     _config_class: ClassVar[type] = CEMConfig
@@ -134,26 +108,13 @@ class CEM(PopulationAlgorithm):
         normalize_observations: bool = CEMConfig.normalize_observations,
         observation_statistics: str = CEMConfig.observation_statistics,
         reward_offset: float = CEMConfig.reward_offset,
-        # SB3's side: how the populations are evaluated
-        n_workers: int = 1,
-        envs_per_worker: int = ENVS_PER_WORKER,
-        worker_env: str | Callable[[], gym.Env] | None = None,
-        worker_timeout: float | None = None,
-        backend: str = "local",
-        ray_address: str | None = None,
-        evaluation: str = "auto",
         zero_policy: bool = CEMConfig.zero_policy,
-        policy_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        seed: int | None = None,
-        verbose: int = 0,
-        device: th.device | str = "cpu",
-        _init_setup_model: bool = True,
+        # SB3's side: how the populations are evaluated and SB3's own arguments (defaults: SEARCH_ARGUMENT_DEFAULTS)
+        **options: Unpack[SearchArguments],
     ):
         # checked (core's CEMConfig the method's, a schedule at its start value; _env.check_options the SB3
         # side's) before any env is built
-        self._init_search(locals())
+        self._init_search(locals(), options)
 
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
         searcher = self._searcher

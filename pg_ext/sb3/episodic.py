@@ -64,9 +64,15 @@ from pg_ext.core.score import (
     TrajectoryBatch,
     set_ascent_grad,
 )
-from pg_ext.core.validation import validate_pg_hyperparameters
+from pg_ext.core.validation import keyword_arguments, validate_pg_hyperparameters
 
-from ._env import BASE_ALGORITHM_ARGUMENTS, TaskIdsAndSavedBy, attach_env, base_algorithm_arguments, check_options
+from ._env import (
+    SB3_ARGUMENT_DEFAULTS,
+    TaskIdsAndSavedBy,
+    attach_env,
+    base_algorithm_arguments,
+    check_options,
+)
 from .ac_policies import (
     GAUSSIAN,
     ActorPolicy,
@@ -83,6 +89,27 @@ SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
 
 # an episode in progress that has not ended this many VecEnv steps after the cut-off is
 # taken to have no time limit
+# the docs of PG's and QVAC's spaces and of SB3's own arguments (one text for both classes)
+ACTOR_SPACES_DOC = """Spaces: those of SB3's A2C and PPO -- actions ``Box`` (any shape), ``Discrete``,
+    ``MultiDiscrete``, ``MultiBinary``; observations the same and ``Dict`` (the docs'
+    "Can I use?" table).
+    ``Box`` of any shape (the actor's Gaussian is over the flattened action, reshaped for the
+    env); ``MultiBinary`` actions of one dimension only (SB3's refusal: flatten a
+    multi-dimensional one); ``Dict`` observations with ``"MultiInputPolicy"`` (or
+    ``"LinearPolicy"``), not nested; ``Tuple`` spaces are refused. ``"LinearPolicy"`` takes
+    every space in the table: it is linear in the flat observation"""
+
+# SB3's own arguments, as PG and QVAC take them
+ACTOR_SB3_PARAMS_DOC = """:param stats_window_size: episodes averaged in ``rollout/ep_rew_mean``
+    :param tensorboard_log: the tensorboard log directory (None: no tensorboard)
+    :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``,
+        ``log_std_init``, ``ortho_init``, ``features_extractor_class``, ``features_extractor_kwargs``,
+        ``normalize_images``, ``optimizer_class``, ``optimizer_kwargs``)
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: seed of the initialisation and of the algorithm's generator
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction"""
+
 _MAX_WAIT_STEPS = 100_000
 
 #: the hyperparameters of PG's and QVAC's constructors that :class:`EpisodicOnPolicyAlgorithm` handles itself
@@ -298,8 +325,10 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
     # core's checks of the hyperparameters (pg_ext.core.validation); QVAC has its own table
     _validate: ClassVar = staticmethod(validate_pg_hyperparameters)
 
-    def _init_method(self, arguments: dict[str, Any]) -> None:
-        """The constructor body PG and QVAC share, from the arguments of their ``__init__`` (its ``locals()``).
+    def _init_method(self, arguments: dict[str, Any], sb3_arguments: dict[str, Any]) -> dict[str, Any]:
+        """The constructor body PG and QVAC share, from the arguments of their ``__init__`` (its ``locals()``)
+        and the keywords it took in ``**sb3_arguments`` (:class:`~pg_ext.sb3._env.SB3Arguments`, defaults
+        :data:`~pg_ext.sb3._env.SB3_ARGUMENT_DEFAULTS`); returns all of them, defaults filled in.
 
         Invalid hyperparameters fail before any env is built: core checks the method's own
         (those not in :data:`SHARED_HYPERPARAMETERS`; :attr:`_validate`, then
@@ -309,9 +338,9 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         networks.
         """
         owner = type(self).__name__
-        not_own = {*SHARED_HYPERPARAMETERS, *BASE_ALGORITHM_ARGUMENTS, "self", "__class__", "policy", "env",
-                   "critic_kwargs", "_init_setup_model"}
+        not_own = {*SHARED_HYPERPARAMETERS, "self", "__class__", "policy", "env", "critic_kwargs", "sb3_arguments"}
         own = self._validate(owner, **{k: v for k, v in arguments.items() if k not in not_own})
+        arguments = {**arguments, **keyword_arguments(type(self), sb3_arguments, SB3_ARGUMENT_DEFAULTS)}
         self._check_combinations(own)
         hp = self._validate(owner, **{name: arguments[name] for name in SHARED_HYPERPARAMETERS})
         check_options(owner, **{name: arguments[name] for name in ("stats_window_size", "seed", "verbose")})
@@ -342,6 +371,7 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         for name, value in own.items():
             setattr(self, name, value)
         self.critic_kwargs = dict(arguments["critic_kwargs"] or {})
+        return arguments
 
     def _check_combinations(self, hyperparameters: dict[str, Any]) -> None:
         """Raise ``ValueError`` for own hyperparameters (each valid) that do not go together (none here)."""

@@ -3,26 +3,24 @@
 from __future__ import annotations
 
 from typing import Any, ClassVar, TypeVar
-from collections.abc import Callable
 
-import gymnasium as gym
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from typing_extensions import Unpack
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from pg_ext.core.evaluators import ENVS_PER_WORKER
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
 
 from ._names import LSRS_ALIASES, Alias, accepts_aliases, ars_policy_kwargs, rename_aliases
 from ._env import _read_data
-from ._population_glue import PopulationAlgorithm
+from ._population_glue import EVALUATION_PARAMS_DOC, SEARCH_SB3_PARAMS_DOC, PopulationAlgorithm, SearchArguments
 from .policies import SearchPolicy
 
 SelfLSRS = TypeVar("SelfLSRS", bound="LSRS")
 
 
 class LSRS(PopulationAlgorithm):
-    """
+    __doc__ = """
     Least-squares random search: the chapter's section 8.2, the gradient of (8.6), with the
     refinements of Augmented Random Search (Mania, Guy & Recht 2018, https://arxiv.org/abs/1803.07055).
 
@@ -106,36 +104,12 @@ class LSRS(PopulationAlgorithm):
         not depend on the workers); the next iteration's statistics are the same either way
     :param reward_offset: added to every reward in the search objective (e.g. -1 on
         Hopper); logged episode returns stay raw. ARS's ``alive_bonus_offset`` (an alias)
-    :param n_workers: 0 or 1: evaluate in this process; > 1: in that many worker
-        processes (:class:`pg_ext.core.population.ProcessPoolEvaluator`), which need
-        ``env`` given as an id or ``worker_env``
-    :param envs_per_worker: envs each worker steps together
-    :param worker_env: what the workers build their envs from: a task id, gymnasium id or
-        picklable factory (default: ``env`` when it is an id)
-    :param worker_timeout: seconds a worker process may take for its share of one population
-        before it counts as stuck, is killed and the search raises ``EvaluationError`` naming
-        it; None: ``max(60, 10 x`` the slowest population so far``)``, 600 s for the first
-    :param backend: ``"local"``: this process or ``n_workers`` worker processes;
-        ``"ray"``: ``n_workers`` Ray actors (:class:`pg_ext.core.ray_backend.RayEvaluator`,
-        ``pip install 'pg-ext[ray]'``) on the cluster at ``ray_address``, each building
-        ``envs_per_worker`` envs from ``worker_env``; only seeds, returns and state
-        statistics travel, and the same seed gives the same parameters as the local paths.
-        Logged: ``train/bytes_sent``, ``train/bytes_received`` per iteration
-    :param ray_address: the Ray cluster for ``backend="ray"``: None starts (or joins) a
-        Ray on this machine; ``"auto"``, ``"host:port"`` or ``"ray://host:port"`` connect
-    :param evaluation: ``"auto"`` (step the sub-envs of a plain DummyVecEnv directly,
-        seeding each episode; otherwise the VecEnv as it is), ``"envs"`` or ``"vec_env"``
+    """ + EVALUATION_PARAMS_DOC + """
     :param zero_policy: start from theta = 0 (as ARS does) instead of the policy's initial
         weights. ARS's ``zero_policy``
     :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``activation_fn``,
         ``bias``, ``squash_output``; ARS's ``with_bias`` is taken as ``bias``)
-    :param stats_window_size: episodes averaged for ``rollout/ep_rew_mean``
-    :param tensorboard_log: directory for TensorBoard logs (None: none)
-    :param seed: seed of the search (directions and env seeds) and of the envs
-    :param verbose: 0 none, 1 training information, 2 debug
-    :param device: must be the CPU (populations are evaluated there); kept for SB3's signature
-    :param _init_setup_model: whether to build the policy and searcher now
-    """
+    """ + SEARCH_SB3_PARAMS_DOC
 
     _algorithm_name: ClassVar[str] = "LSRS"  # what save() records and load() checks
     _config_class: ClassVar[type] = LSRSConfig
@@ -172,29 +146,16 @@ class LSRS(PopulationAlgorithm):
         normalize_observations: bool = LSRSConfig.normalize_observations,
         observation_statistics: str = LSRSConfig.observation_statistics,
         reward_offset: float = LSRSConfig.reward_offset,
-        # SB3's side: how the populations are evaluated
-        n_workers: int = 1,
-        envs_per_worker: int = ENVS_PER_WORKER,
-        worker_env: str | Callable[[], gym.Env] | None = None,
-        worker_timeout: float | None = None,
-        backend: str = "local",
-        ray_address: str | None = None,
-        evaluation: str = "auto",
         zero_policy: bool = LSRSConfig.zero_policy,
-        policy_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        seed: int | None = None,
-        verbose: int = 0,
-        device: th.device | str = "cpu",
-        _init_setup_model: bool = True,
+        # SB3's side: how the populations are evaluated and SB3's own arguments (defaults: SEARCH_ARGUMENT_DEFAULTS)
+        **options: Unpack[SearchArguments],
     ):
         arguments = dict(locals())
         arguments["step_size"] = learning_rate  # core's name of SB3's learning_rate
-        arguments["policy_kwargs"] = ars_policy_kwargs(type(self).__name__, policy_kwargs)
+        options = {**options, "policy_kwargs": ars_policy_kwargs(type(self).__name__, options.get("policy_kwargs"))}
         # checked (core's LSRSConfig the method's, a schedule at its start value; _env.check_options the
         # SB3 side's) before any env is built
-        self._init_search(arguments)
+        self._init_search(arguments, options)
 
     def _config(self, progress_remaining: float = 1.0, values: dict[str, Any] | None = None):
         """Core's LSRSConfig, its ``step_size`` from ``learning_rate`` (the attribute, or the argument)."""
@@ -235,18 +196,8 @@ class LSRS(PopulationAlgorithm):
         return super().load(path, env=env, device=device, custom_objects=custom_objects,
                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
 
-    def learn(
-        self: SelfLSRS,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-        *,
-        async_eval: Any = None,
-    ) -> SelfLSRS:
-        """SB3's ``learn`` (see :meth:`PopulationAlgorithm.learn`); ``async_eval`` is sb3-contrib ARS's.
+    def learn(self: SelfLSRS, *args, async_eval: Any = None, **kwargs) -> SelfLSRS:
+        """SB3's ``learn``: the arguments of :meth:`PopulationAlgorithm.learn`, and ``async_eval``, sb3-contrib ARS's.
 
         :param async_eval: must be None: LSRS evaluates populations in its own worker
             processes; for ARS's ``AsyncEval`` give the constructor ``n_workers`` and ``env``
@@ -259,8 +210,7 @@ class LSRS(PopulationAlgorithm):
                 f"its own worker processes: construct it with n_workers={n} and env as a task or gymnasium id (or "
                 "worker_env=<id or picklable env factory>) and call learn() without async_eval"
             )
-        return super().learn(total_timesteps, callback=callback, log_interval=log_interval, tb_log_name=tb_log_name,
-                             reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar)
+        return super().learn(*args, **kwargs)
 
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
         cfg = self._searcher.config

@@ -12,6 +12,7 @@ import warnings
 from typing import Any
 
 import torch as th
+from typing_extensions import Unpack
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from pg_ext.core.configs import FORM_OF_RETURNS
@@ -26,14 +27,15 @@ from pg_ext.core.score import (
     policy_parameters,
 )
 
+from ._env import SB3Arguments
 from .ac_policies import ActorPolicy
-from .episodic import EpisodeBuffer, EpisodicOnPolicyAlgorithm, Segment, TorchRNG
+from .episodic import ACTOR_SPACES_DOC, ACTOR_SB3_PARAMS_DOC, EpisodeBuffer, EpisodicOnPolicyAlgorithm, Segment, TorchRNG
 
 __all__ = ["PG", "EpisodeBuffer", "EpisodicOnPolicyAlgorithm", "Segment", "TorchRNG"]
 
 
 class PG(EpisodicOnPolicyAlgorithm):
-    """REINFORCE, the likelihood-ratio policy gradient, with a baseline (chapter 8.3, 8.3.1, 8.4).
+    __doc__ = """REINFORCE, the likelihood-ratio policy gradient, with a baseline (chapter 8.3, 8.3.1, 8.4).
 
     The defaults are :class:`pg_ext.core.configs.PGConfig`'s, which the TorchRL
     ``PGLoss``/``PGTrainer`` share.
@@ -57,14 +59,7 @@ class PG(EpisodicOnPolicyAlgorithm):
     one, it equals the episode's own return and the estimate is zero); the default running
     estimate reads the earlier updates' episodes, so only its first update needs two.
 
-    Spaces: those of SB3's A2C and PPO -- actions ``Box`` (any shape), ``Discrete``,
-    ``MultiDiscrete``, ``MultiBinary``; observations the same and ``Dict`` (the docs'
-    "Can I use?" table).
-    ``Box`` of any shape (the actor's Gaussian is over the flattened action, reshaped for the
-    env); ``MultiBinary`` actions of one dimension only (SB3's refusal: flatten a
-    multi-dimensional one); ``Dict`` observations with ``"MultiInputPolicy"`` (or
-    ``"LinearPolicy"``), not nested; ``Tuple`` spaces are refused. ``"LinearPolicy"`` takes
-    every space in the table: it is linear in the flat observation
+    """ + ACTOR_SPACES_DOC + """
     (:meth:`~pg_ext.sb3.ac_policies.ActorPolicy.flat_obs`: one-hot ``Discrete`` entries, a
     ``Dict``'s entries concatenated). The v critic reads the flat observation.
 
@@ -102,16 +97,7 @@ class PG(EpisodicOnPolicyAlgorithm):
     :param critic_batch_size: minibatch size of the critic's SGD
     :param critic_kwargs: passed to :func:`pg_ext.core.critics.make_v_critic` (``hidden_sizes``,
         ``activation``); by default the ``vf`` entry of a dict ``net_arch``, else [64, 64]
-    :param stats_window_size: episodes averaged in ``rollout/ep_rew_mean``
-    :param tensorboard_log: the tensorboard log directory (None: no tensorboard)
-    :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``,
-        ``log_std_init``, ``ortho_init``, ``features_extractor_class``, ``features_extractor_kwargs``,
-        ``normalize_images``, ``optimizer_class``, ``optimizer_kwargs``)
-    :param verbose: 0 silent, 1 info, 2 debug
-    :param seed: seed of the initialisation and of the algorithm's generator
-    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
-    :param _init_setup_model: build the networks at construction
-    """
+    """ + ACTOR_SB3_PARAMS_DOC
 
     # the running baseline's decayed sums of the earlier updates (None until the first update)
     baseline_history: BaselineHistory | None = None
@@ -135,16 +121,11 @@ class PG(EpisodicOnPolicyAlgorithm):
         n_critic_epochs: int = _PG.n_critic_epochs,
         critic_batch_size: int = _PG.critic_batch_size,
         critic_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
+        # SB3's own arguments (policy_kwargs, seed, device, ...; defaults: SB3_ARGUMENT_DEFAULTS)
+        **sb3_arguments: Unpack[SB3Arguments],
     ):
-        self._init_method(locals())
-        if _init_setup_model:
+        arguments = self._init_method(locals(), sb3_arguments)
+        if arguments["_init_setup_model"]:
             self._setup_model()
 
     def _check_combinations(self, hyperparameters: dict[str, Any]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
+from typing_extensions import Unpack
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from pg_ext.core.configs import QVAC_DEFAULTS as _QVAC
@@ -14,14 +15,15 @@ from pg_ext.core.returns import lambda_returns
 from pg_ext.core.score import ParamLayout, make_log_prob_fn, policy_parameters, weighted_trajectory_scores
 from pg_ext.core.validation import validate_qvac_hyperparameters
 
+from ._env import SB3Arguments
 from .ac_policies import GAUSSIAN, ActorPolicy
-from .episodic import EpisodicOnPolicyAlgorithm
+from .episodic import ACTOR_SPACES_DOC, ACTOR_SB3_PARAMS_DOC, EpisodicOnPolicyAlgorithm
 
 __all__ = ["QVAC"]
 
 
 class QVAC(EpisodicOnPolicyAlgorithm):
-    """Actor-critic with separately fitted q and v critics and the advantage a = q - v (chapter 8.5, 8.5.1).
+    __doc__ = """Actor-critic with separately fitted q and v critics and the advantage a = q - v (chapter 8.5, 8.5.1).
 
     The defaults are :class:`pg_ext.core.configs.QVACConfig`'s, which the TorchRL
     ``QVACLoss``/``QVACTrainer`` share.
@@ -70,14 +72,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
     QVAC owns its critics ``q_critic`` and ``v_critic`` and their optimizers ``q_optimizer``
     and ``v_optimizer``; all four are saved and loaded with the model.
 
-    Spaces: those of SB3's A2C and PPO -- actions ``Box`` (any shape), ``Discrete``,
-    ``MultiDiscrete``, ``MultiBinary``; observations the same and ``Dict`` (the docs'
-    "Can I use?" table).
-    ``Box`` of any shape (the actor's Gaussian is over the flattened action, reshaped for the
-    env); ``MultiBinary`` actions of one dimension only (SB3's refusal: flatten a
-    multi-dimensional one); ``Dict`` observations with ``"MultiInputPolicy"`` (or
-    ``"LinearPolicy"``), not nested; ``Tuple`` spaces are refused. ``"LinearPolicy"`` takes
-    every space in the table: it is linear in the flat observation
+    """ + ACTOR_SPACES_DOC + """
     (:meth:`~pg_ext.sb3.ac_policies.ActorPolicy.flat_obs`: one-hot ``Discrete`` entries, a
     ``Dict``'s entries concatenated). The critics read the flat observation; q(x, u) reads
     the action as :meth:`~pg_ext.sb3.ac_policies.ActorPolicy.encode_actions` gives it: a
@@ -121,16 +116,7 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         entry of a dict ``net_arch``, else [64, 64]
     :param ent_coef: weight of the policy's entropy added to the ascent direction
     :param max_grad_norm: clip the actor's gradient to this norm (None: no clipping)
-    :param stats_window_size: episodes averaged in ``rollout/ep_rew_mean``
-    :param tensorboard_log: the tensorboard log directory (None: no tensorboard)
-    :param policy_kwargs: passed to the policy (``net_arch``, ``activation_fn``,
-        ``log_std_init``, ``ortho_init``, ``features_extractor_class``, ``features_extractor_kwargs``,
-        ``normalize_images``, ``optimizer_class``, ``optimizer_kwargs``)
-    :param verbose: 0 silent, 1 info, 2 debug
-    :param seed: seed of the initialisation and of the algorithm's generator
-    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
-    :param _init_setup_model: build the networks at construction
-    """
+    """ + ACTOR_SB3_PARAMS_DOC
 
     _algorithm_name: ClassVar[str] = "QVAC"  # what save() records and load() checks
     _validate: ClassVar = staticmethod(validate_qvac_hyperparameters)
@@ -158,17 +144,12 @@ class QVAC(EpisodicOnPolicyAlgorithm):
         critic_kwargs: dict[str, Any] | None = None,
         ent_coef: float = _QVAC.ent_coef,
         max_grad_norm: float | None = _QVAC.max_grad_norm,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
+        # SB3's own arguments (policy_kwargs, seed, device, ...; defaults: SB3_ARGUMENT_DEFAULTS)
+        **sb3_arguments: Unpack[SB3Arguments],
     ):
-        self._init_method(locals())
+        arguments = self._init_method(locals(), sb3_arguments)
         self.whole_episodes = rollout == "episodes"
-        if _init_setup_model:
+        if arguments["_init_setup_model"]:
             self._setup_model()
 
     def _setup_critics(self) -> None:

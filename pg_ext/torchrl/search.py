@@ -65,13 +65,14 @@ import functools
 import time
 import warnings
 import dataclasses
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypedDict
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from typing_extensions import Unpack
 from torchrl.data import Binary, Categorical, MultiCategorical, MultiOneHot, OneHot
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
@@ -87,7 +88,7 @@ from pg_ext.core.population import (
     Population,
     PopulationResult,
     WorkerTimeLimit,
-    _env_factory,
+    env_factory,
     assemble,
     evaluate_jobs,
     make_jobs,
@@ -97,6 +98,7 @@ from pg_ext.core.population import (
 from pg_ext.core.ray_backend import BACKENDS, RayEvaluator, check_address, require_ray
 from pg_ext.core.score import ParamLayout, policy_parameters
 from pg_ext.core.searchers import CEMConfig, CEMSearcher, LSRSConfig, LSRSSearcher
+from pg_ext.core.validation import keyword_arguments
 
 __all__ = ["CEM", "LSRS", "make_batched_env"]
 
@@ -651,8 +653,32 @@ class _ActorPool:
 # --------------------------------------------------------------------------------- the shared driver
 
 
-#: the TorchRL face's evaluation options (keyword-only in LSRS and CEM; not hyperparameters of the method)
-_EVALUATION_OPTIONS = ("backend", "n_workers", "envs_per_worker", "worker_env", "worker_timeout", "ray_address")
+class SearchOptions(TypedDict, total=False):
+    """LSRS's and CEM's keywords after the method's hyperparameters (``**options``): the TorchRL face's own
+    options and where the population is evaluated (not hyperparameters of the method; see the classes'
+    docs); their defaults are :data:`SEARCH_OPTION_DEFAULTS`."""
+
+    seed: int
+    observation_key: NestedKey
+    max_episode_steps: int | None
+    logger: Any
+    log_interval: int
+    progress_bar: bool
+    task: str | None
+    backend: str
+    n_workers: int
+    envs_per_worker: int
+    worker_env: Any
+    worker_timeout: float | None
+    ray_address: str | None
+
+
+#: the defaults of :class:`SearchOptions`, set once for LSRS and CEM
+SEARCH_OPTION_DEFAULTS: dict[str, Any] = {
+    "seed": 0, "observation_key": "observation", "max_episode_steps": None, "logger": None, "log_interval": 1,
+    "progress_bar": True, "task": None, "backend": "local", "n_workers": 1, "envs_per_worker": ENVS_PER_WORKER,
+    "worker_env": None, "worker_timeout": None, "ray_address": None,
+}
 
 
 class _PopulationSearch:
@@ -667,8 +693,8 @@ class _PopulationSearch:
 
     def __init__(self, policy: TensorDictModuleBase, env: EnvBase, *, seed: int, observation_key: NestedKey,
                  max_episode_steps: int | None, zero_policy: bool, logger, log_interval: int, progress_bar: bool,
-                 task: str | None, backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER,
-                 worker_env=None, worker_timeout: float | None = None, ray_address: str | None = None):
+                 task: str | None, backend: str, n_workers: int, envs_per_worker: int, worker_env,
+                 worker_timeout: float | None, ray_address: str | None):
         name = type(self).__name__
         if not isinstance(policy, TensorDictModuleBase):
             raise ValueError(f"{name} needs a TensorDictModule policy (reading the observation, writing the action); "
@@ -749,7 +775,7 @@ class _PopulationSearch:
                 f"{name}(backend='ray') needs worker_env, what each Ray actor builds its envs from: a pg_ext task id "
                 "(e.g. 'mujoco/HalfCheetah-v5'), a gymnasium id or a picklable factory of a gymnasium env, the env "
                 f"this TorchRL env ({self.task}) steps, e.g. the task id given to make_batched_env")
-        factory = _CastEnvFactory(_env_factory(worker_env), fast.obs_dtype, fast.reward_dtype, fast.action_dtype)
+        factory = _CastEnvFactory(env_factory(worker_env), fast.obs_dtype, fast.reward_dtype, fast.action_dtype)
         spaces = (fast.vec.single_observation_space, fast.vec.single_action_space)
         return factory, _ActorHead(fast.head), spaces, fast.horizon
 
@@ -774,16 +800,17 @@ class _PopulationSearch:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _init_search(self, arguments: dict[str, Any]) -> None:
+    def _init_search(self, arguments: dict[str, Any], options: dict[str, Any]) -> None:
         """The constructor of :class:`LSRS` and :class:`CEM`, from the arguments of their ``__init__``
-        (its ``locals()``): the method's hyperparameters make :attr:`config` (core's
+        (its ``locals()``) and the keywords it took in ``**options`` (:class:`SearchOptions`, defaults
+        :data:`SEARCH_OPTION_DEFAULTS`): the method's hyperparameters make :attr:`config` (core's
         :attr:`_config_class`, which checks them), the TorchRL side's go to :meth:`__init__`."""
+        arguments = {**arguments, **keyword_arguments(type(self), options, SEARCH_OPTION_DEFAULTS)}
         fields = {f.name for f in dataclasses.fields(self._config_class)}
         self.config = self._config_class(**{name: value for name, value in arguments.items() if name in fields})
         _PopulationSearch.__init__(
             self, arguments["policy"], arguments["env"], zero_policy=self.config.zero_policy,
-            **{name: arguments[name] for name in ("seed", "observation_key", "max_episode_steps", "logger",
-                                                  "log_interval", "progress_bar", "task", *_EVALUATION_OPTIONS)})
+            **{name: arguments[name] for name in SEARCH_OPTION_DEFAULTS})
 
     def _make_searcher(self, theta: np.ndarray, obs_dim: int, seed: int):
         """The core searcher (:attr:`_searcher_class`: ``LSRSSearcher`` or ``CEMSearcher``) starting at ``theta``."""
@@ -1058,7 +1085,7 @@ _COMMON_DOC = """
 
 
 class LSRS(_PopulationSearch):
-    """Least-squares random search on a TorchRL env: section 8.2's gradient of (8.6), with ARS's refinements.
+    __doc__ = """Least-squares random search on a TorchRL env: section 8.2's gradient of (8.6), with ARS's refinements.
 
     Each iteration rolls out theta perturbed along Gaussian directions (antithetic pairs
     theta +/- sigma delta) and steps along the gradient estimated from the returns, by
@@ -1104,17 +1131,13 @@ class LSRS(_PopulationSearch):
                  common_random_numbers: bool = LSRSConfig.common_random_numbers,
                  episodes_per_candidate: int = LSRSConfig.episodes_per_candidate,
                  reward_offset: float = LSRSConfig.reward_offset, zero_policy: bool = LSRSConfig.zero_policy,
-                 # TorchRL's side
-                 seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
-                 logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None,
-                 # where the population is evaluated (see _EVALUATION_OPTIONS)
-                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER, worker_env=None,
-                 worker_timeout: float | None = None, ray_address: str | None = None):
-        self._init_search(locals())
+                 # TorchRL's side and where the population is evaluated (defaults: SEARCH_OPTION_DEFAULTS)
+                 **options: Unpack[SearchOptions]):
+        self._init_search(locals(), options)
 
 
 class CEM(_PopulationSearch):
-    """The cross-entropy method on a TorchRL env, (8.7), in its two forms.
+    __doc__ = """The cross-entropy method on a TorchRL env, (8.7), in its two forms.
 
     Samples theta^i = mean + std * delta_i. With ``elite="improvement"`` the new mean is
     the mean of the samples whose return beats the current mean's (the chapter's rule,
@@ -1158,10 +1181,6 @@ class CEM(_PopulationSearch):
                  common_random_numbers: bool = CEMConfig.common_random_numbers,
                  episodes_per_candidate: int = CEMConfig.episodes_per_candidate,
                  reward_offset: float = CEMConfig.reward_offset, zero_policy: bool = CEMConfig.zero_policy,
-                 # TorchRL's side
-                 seed: int = 0, observation_key: NestedKey = "observation", max_episode_steps: int | None = None,
-                 logger=None, log_interval: int = 1, progress_bar: bool = True, task: str | None = None,
-                 # where the population is evaluated (see _EVALUATION_OPTIONS)
-                 backend: str = "local", n_workers: int = 1, envs_per_worker: int = ENVS_PER_WORKER, worker_env=None,
-                 worker_timeout: float | None = None, ray_address: str | None = None):
-        self._init_search(locals())
+                 # TorchRL's side and where the population is evaluated (defaults: SEARCH_OPTION_DEFAULTS)
+                 **options: Unpack[SearchOptions]):
+        self._init_search(locals(), options)
