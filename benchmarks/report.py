@@ -13,14 +13,19 @@ tasks: the IQM of normalised final returns (each at its algorithm's own budget),
 best mean final return on that task. Ours against the built-ins:
 per task, the best of pg_ext's algorithms and the best of the frameworks' PPO/A2C at equal
 env steps, and ours at their own budgets, with a verdict only where the 95% CIs do not
-overlap. One PNG per task with every algorithm's mean curve and a shaded 95% bootstrap CI
-of the mean across seeds.
+overlap, and rliable's probability of improvement; the same at equal learning seconds (each
+run's steps mapped to seconds at its mean rate). One PNG per task, two panels (return against
+env steps and against learning seconds, log axes), every algorithm's mean curve in its own
+colour (its method) and line style (its framework) with a shaded 95% bootstrap CI of the mean
+across seeds.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import zlib
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -35,22 +40,42 @@ from .suites import BUILTINS, OURS_SB3, OURS_TORCHRL
 BOOTSTRAP_REPS = 2000
 
 
+@contextlib.contextmanager
+def _fixed_bootstrap_seed():
+    """A fixed bootstrap seed, so the same records give the same table and the README does not
+    churn. rliable's random_state does not reach arch 7's resampling, which draws from numpy's
+    global generator: seed that, and restore it after."""
+    saved = np.random.get_state()
+    np.random.seed(0)
+    try:
+        yield
+    finally:
+        np.random.set_state(saved)
+
+
 def _iqm_with_ci(scores: np.ndarray) -> tuple[float, float, float]:
     """IQM of a (runs, tasks) score matrix and its 95% stratified-bootstrap CI (rliable)."""
     from rliable import library as rly
     from rliable import metrics
 
-    # A fixed bootstrap seed, so the same records give the same table and the README does
-    # not churn. rliable's random_state does not reach arch 7's resampling, which draws from
-    # numpy's global generator: seed that, and restore it after.
-    saved = np.random.get_state()
-    np.random.seed(0)
-    try:
+    with _fixed_bootstrap_seed():
         point, interval = rly.get_interval_estimates(
             {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=BOOTSTRAP_REPS
         )
-    finally:
-        np.random.set_state(saved)
+    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+
+
+def probability_of_improvement(ours: list[float], theirs: list[float]) -> tuple[float, float, float]:
+    """P(X > Y) for a run X of ours and a run Y of theirs (rliable's, the Mann-Whitney U statistic
+    over all pairs of seeds; ties count a half) and its 95% stratified-bootstrap CI."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    x, y = np.array([[v] for v in ours]), np.array([[v] for v in theirs])
+    with _fixed_bootstrap_seed():
+        point, interval = rly.get_interval_estimates(
+            {"x": (x, y)}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps=BOOTSTRAP_REPS
+        )
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
 
@@ -235,12 +260,22 @@ def _verdict(ours: tuple[float, float, float], theirs: tuple[float, float, float
     return "CIs overlap"
 
 
+def _p_text(ours: list[float], theirs: list[float]) -> str:
+    if min(len(ours), len(theirs)) < 2:
+        return "n/a"
+    p, lo, hi = probability_of_improvement(ours, theirs)
+    return f"{p:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def comparison_table(grouped) -> str:
-    """Per task: the best of ours and the best built-in at equal env steps, and ours at its own budget."""
-    lines = ["### Ours against the built-ins (best of each side per task, of those with 2+ seeds where any have "
-             "them; IQM [95% CI] (seeds))", "",
-             "| task | steps | best built-in | best of ours | verdict at equal steps | best of ours at its budget |",
-             "|---|---:|---|---|---|---|"]
+    """Per task: the best of ours and the best built-in at equal env steps (CI verdict and rliable's
+    probability of improvement), and ours at its own budget."""
+    lines = ["### Ours against the built-ins at equal env steps (best of each side per task, of those with 2+ "
+             "seeds where any have them; IQM [95% CI] (seeds); P(ours > built-in): the probability that a run "
+             "of ours beats a run of theirs, [95% CI])", "",
+             "| task | steps | best built-in | best of ours | verdict | P(ours > built-in) | "
+             "best of ours at its budget |",
+             "|---|---:|---|---|---|---|---|"]
     fmt = "{} {:.1f} [{:.1f}, {:.1f}] ({})".format
     for task in sorted(grouped):
         by_algo = grouped[task]
@@ -252,38 +287,121 @@ def comparison_table(grouped) -> str:
             continue
         final = _best(by_algo, OURS, lambda r: r["final_return"])
         budget = max(r["budget"] for r in by_algo[final[0]])
+        p = _p_text([at_common(r) for r in by_algo[ours[0]]], [at_common(r) for r in by_algo[theirs[0]]])
         lines.append(f"| {task} | {common:,} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
                      f"{fmt(ours[0], *ours[2], ours[1])} | {_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | "
-                     f"{fmt(final[0], *final[2], final[1])} at {budget:,} |")
+                     f"{p} | {fmt(final[0], *final[2], final[1])} at {budget:,} |")
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+def train_seconds_per_step(record: dict[str, Any]) -> float | None:
+    """A run's mean learning time per env step (its ``train_seconds`` over its ``timesteps``), or None."""
+    seconds, steps = record.get("train_seconds"), record.get("timesteps")
+    return seconds / steps if seconds and steps else None
+
+
+def return_at_seconds(record: dict[str, Any], seconds: float) -> float:
+    """The return of the last evaluation within ``seconds`` of learning, the run's steps mapped to
+    seconds at its mean rate (the records keep one learning time per run, not one per evaluation)."""
+    return return_at(record["curve"], int(seconds / train_seconds_per_step(record)))
+
+
+def equal_seconds(by_algo: dict[str, list[dict[str, Any]]]) -> float | None:
+    """The learning seconds at which a task's algorithms are compared: the shortest learning run's."""
+    times = [r["train_seconds"] for recs in by_algo.values() for r in recs
+             if r["algorithm"] != "random" and train_seconds_per_step(r)]
+    return min(times) if times else None
+
+
+def wall_clock_table(grouped) -> str:
+    """Per task: the best of ours and the best built-in at equal learning seconds (the shortest run's)."""
+    lines = ["### Ours against the built-ins at equal learning time (each run's returns at its mean rate of "
+             "learning seconds per env step, as recorded; evaluation excluded; IQM [95% CI] (seeds))", "",
+             "| task | learning s | best built-in | best of ours | verdict | P(ours > built-in) |",
+             "|---|---:|---|---|---|---|"]
+    fmt = "{} {:.1f} [{:.1f}, {:.1f}] ({})".format
+    for task in sorted(grouped):
+        by_algo = {algo: recs for algo, recs in grouped[task].items() if all(map(train_seconds_per_step, recs))}
+        seconds = equal_seconds(by_algo)
+        if seconds is None:
+            continue
+        at_seconds = lambda r, seconds=seconds: return_at_seconds(r, seconds)  # noqa: E731
+        theirs = _best(by_algo, BUILTINS, at_seconds)
+        ours = _best(by_algo, OURS, at_seconds)
+        if theirs is None or ours is None:
+            continue
+        p = _p_text([at_seconds(r) for r in by_algo[ours[0]]], [at_seconds(r) for r in by_algo[theirs[0]]])
+        lines.append(f"| {task} | {seconds:,.0f} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
+                     f"{fmt(ours[0], *ours[2], ours[1])} | {_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | "
+                     f"{p} |")
+    return "\n".join(lines) if len(lines) > 4 else ""
+
+
+# one colour per method, one line style per framework, so no two algorithms share a look
+METHOD_COLOURS = {"LSRS": "tab:blue", "CEM": "tab:orange", "PG-none": "tab:olive", "PG-mean": "tab:green",
+                  "PG-optimal": "tab:red", "PG-value": "tab:purple", "PG": "tab:pink", "QVAC": "tab:brown",
+                  "PPO": "tab:cyan", "A2C": "black"}
+FRAMEWORK_STYLES = {"sb3": "-", "torchrl": "--"}
+
+
+def curve_style(algorithm: str) -> dict[str, str]:
+    """Matplotlib colour and line style of an algorithm's curve: colour by method, style by framework."""
+    if algorithm == "random":
+        return {"color": "grey", "linestyle": ":"}
+    framework, _, method = algorithm.partition("/")
+    colour = METHOD_COLOURS.get(method)
+    if colour is None:  # a method the table does not know: a stable colour of its own from tab20
+        import matplotlib
+
+        colour = matplotlib.colormaps["tab20"](zlib.crc32(method.encode()) % 20)
+    return {"color": colour, "linestyle": FRAMEWORK_STYLES.get(framework, "-.")}
+
+
+def _curve_panel(ax, by_algo: dict[str, list[dict[str, Any]]], x_of, xlabel: str, rng) -> None:
+    """Mean curve of each row against ``x_of(record, steps)`` on a log axis, with a 95% bootstrap band."""
+    for algo, recs in sorted(by_algo.items()):
+        xs = [x_of(r, np.array(r["curve"], dtype=float)[:, 0]) for r in recs]
+        if any(x is None for x in xs):
+            continue
+        positive = [x[x > 0] for x in xs]
+        if not all(len(x) for x in positive):
+            continue
+        grid = np.geomspace(min(x[0] for x in positive), max(x[-1] for x in positive), 60)
+        curves = np.array([np.interp(grid, x, np.array(r["curve"], dtype=float)[:, 1]) for x, r in zip(xs, recs)])
+        (line,) = ax.plot(grid, curves.mean(axis=0), label=algo, linewidth=1.4, **curve_style(_algorithm(recs)))
+        if len(recs) > 1:
+            boot = curves[rng.integers(0, len(recs), (500, len(recs)))].mean(axis=1)
+            ax.fill_between(grid, *np.percentile(boot, [2.5, 97.5], axis=0), color=line.get_color(), alpha=0.12)
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+
+
 def plot_task(task: str, by_algo: dict[str, list[dict[str, Any]]], path: Path) -> None:
+    """Two panels: the mean evaluation return against env steps and against learning seconds (log axes)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    rng = np.random.default_rng(0)
-    for algo, recs in sorted(by_algo.items()):
-        end = max(r["curve"][-1][0] for r in recs) or 1
-        grid = np.linspace(0, end, 50)
-        curves = np.array([np.interp(grid, *np.array(r["curve"], dtype=float).T) for r in recs])
-        mean = curves.mean(axis=0)
-        style = {"linestyle": "--", "color": "grey"} if _algorithm(recs) == "random" else {}
-        (line,) = ax.plot(grid, mean, label=algo, **style)
-        if len(recs) > 1:
-            boot = curves[rng.integers(0, len(recs), (500, len(recs)))].mean(axis=1)
-            ax.fill_between(grid, *np.percentile(boot, [2.5, 97.5], axis=0), color=line.get_color(), alpha=0.15)
+    fig, (by_steps, by_seconds) = plt.subplots(1, 2, figsize=(11, 4.8), sharey=True)
+    _curve_panel(by_steps, by_algo, lambda r, steps: steps, "env steps (log)", np.random.default_rng(0))
+
+    def seconds(record, steps):
+        rate = train_seconds_per_step(record)
+        return None if rate is None else steps * rate
+
+    _curve_panel(by_seconds, by_algo, seconds, "learning seconds (log; each run at its mean rate)",
+                 np.random.default_rng(0))
     threshold = get_task(task).reward_threshold
-    if threshold is not None:
-        ax.axhline(threshold, color="black", linewidth=0.8, linestyle=":", label="threshold")
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("deterministic evaluation return")
-    ax.set_title(task)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    for ax in (by_steps, by_seconds):
+        if threshold is not None:
+            ax.axhline(threshold, color="black", linewidth=0.8, linestyle=":", label="threshold")
+        ax.grid(alpha=0.3, which="both", linewidth=0.5)
+    by_steps.set_ylabel("deterministic evaluation return")
+    fig.suptitle(task)
+    handles, labels = by_steps.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=6, fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.05 + 0.035 * ((len(labels) - 1) // 6), 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -304,7 +422,7 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
         print(f"warning: {results_dir} holds {algo} on {task} at budgets {_budgets(budgets)}: one row per budget",
               file=sys.stderr)
     machine = next((r["versions"].get("machine") for r in records if r.get("versions")), "unknown")
-    parts = [f"Results of {results_dir} ({len(records)} records; machine: {machine})", ""]
+    parts = [f"Results of {results_dir} ({len(records)} records; machine: {machine})", "", how_made(records), ""]
     for task in sorted(grouped):
         parts += [task_table(task, grouped[task]), ""]
         notes = [f"{algo} at budgets {_budgets(budgets)}" for (algo, t), budgets in sorted(mixed.items()) if t == task]
@@ -315,7 +433,7 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
-    for table in (aggregate_table(grouped), comparison_table(grouped)):
+    for table in (aggregate_table(grouped), comparison_table(grouped), wall_clock_table(grouped)):
         if table:
             parts += [table, ""]
     failed = failures(records)
@@ -326,6 +444,24 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
     text = "\n".join(parts)
     (results_dir / "report.md").write_text(text + "\n")
     return text
+
+
+def how_made(records: list[dict[str, Any]]) -> str:
+    """One line on how the records were made: runs at once and the machine's load when each started
+    (their steps/s and seconds depend on both); records from before that was recorded are counted apart."""
+    made = [r["made_with"] for r in records if r.get("status") == "ok" and r.get("made_with")]
+    unknown = sum(r.get("status") == "ok" for r in records) - len(made)
+    parts = []
+    at_once = defaultdict(list)
+    for m in made:
+        at_once[m.get("parallel_runs")].append(m.get("load_average_at_start"))
+    for n, loads in sorted(at_once.items(), key=lambda kv: (kv[0] is None, kv[0] or 0)):
+        loads = [v for v in loads if v is not None]
+        load = f", 1-min load at start median {np.median(loads):.1f}" if loads else ""
+        parts.append(f"{len(at_once[n])} with {'an unknown number of' if n is None else n} run(s) at once{load}")
+    if unknown:
+        parts.append(f"{unknown} made before the runner recorded it")
+    return "How the records were made: " + "; ".join(parts) + "."
 
 
 def _budgets(budgets: list[int]) -> str:

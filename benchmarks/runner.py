@@ -68,8 +68,12 @@ def versions() -> dict[str, str]:
     return out
 
 
-def execute(spec: RunSpec) -> dict[str, Any]:
-    """Run one spec in this process and return its record (errors are recorded, not raised)."""
+def execute(spec: RunSpec, parallel_runs: int | None = None) -> dict[str, Any]:
+    """Run one spec in this process and return its record (errors are recorded, not raised).
+
+    The record says how it was made (``made_with``): ``parallel_runs``, the runs its runner ran at
+    once (None: not known, e.g. a Ray task), and the machine's 1-minute load average when it
+    started -- its steps/s and seconds are only comparable with runs made alike."""
     import torch
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -78,6 +82,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     record: dict[str, Any] = {
         "key": spec.key, "algorithm": spec.algorithm, "task": spec.task, "seed": spec.seed,
         "budget": spec.budget, "schedule": asdict(spec.schedule), "versions": versions(),
+        "made_with": {"parallel_runs": parallel_runs, "load_average_at_start": round(os.getloadavg()[0], 2)},
     }
     start = time.perf_counter()
     try:
@@ -316,12 +321,12 @@ def _run(todo: list[RunSpec], path: Path, workers: int, progress: bool) -> None:
         bar = tqdm(total=len(todo), desc="runs", unit="run")
     if workers <= 1:
         for spec in todo:
-            record = execute(spec)
+            record = execute(spec, parallel_runs=1)
             append_record(path, record)
             _report_progress(bar, record)
     else:
         with worker_pool(workers) as pool:
-            futures = {pool.submit(execute, spec): spec for spec in todo}
+            futures = {pool.submit(execute, spec, workers): spec for spec in todo}
             for future in as_completed(futures):
                 spec = futures[future]
                 try:

@@ -86,9 +86,60 @@ def test_ours_against_the_built_ins_compares_at_equal_steps_and_names_the_verdic
     assert "| sb3/PPO 101.0 [100.0, 102.0] (3) | sb3/CEM 301.0 [300.0, 302.0] (3) | ours ahead |" in rows[
         "mujoco/Swimmer-v5"]
     assert "sb3/CEM 351.0 [350.0, 352.0] (3) at 2,000,000" in rows["mujoco/Swimmer-v5"]
-    assert "| built-in ahead | sb3/LSRS 2801.0 [2800.0, 2802.0] (3) at 2,000,000 |" in rows["mujoco/Hopper-v5"]
-    assert "| one seed: no interval |" in rows["dmc/cheetah-run"]
+    assert "| ours ahead | 1.00 [1.00, 1.00] |" in rows["mujoco/Swimmer-v5"]
+    assert "| built-in ahead | 0.00 [0.00, 0.00] | sb3/LSRS 2801.0 [2800.0, 2802.0] (3) at 2,000,000 |" in rows[
+        "mujoco/Hopper-v5"]
+    assert "| one seed: no interval | n/a |" in rows["dmc/cheetah-run"]
     assert "classic/Pendulum-v1" not in rows
+
+
+def test_probability_of_improvement_is_the_share_of_seed_pairs_ours_wins():
+    """rliable's P(X > Y): over all (ours, theirs) pairs of seeds, wins plus half the ties."""
+    from benchmarks.report import probability_of_improvement
+
+    # 3 > 1, 2 (not 3.5); 4 and 5 beat all three: 8 of 9 pairs
+    p, lo, hi = probability_of_improvement([3.0, 4.0, 5.0], [1.0, 2.0, 3.5])
+    assert p == pytest.approx(8 / 9) and 0.0 <= lo <= p <= hi <= 1.0
+    assert probability_of_improvement([1.0, 2.0], [1.0, 2.0])[0] == pytest.approx(0.5)  # 1 win, 1 loss, 2 ties
+    assert probability_of_improvement([10.0, 11.0], [1.0, 2.0, 3.0]) == (1.0, 1.0, 1.0)
+    assert probability_of_improvement([3.0, 4.0, 5.0], [1.0, 2.0, 3.5]) == (p, lo, hi)  # the same bootstrap
+
+
+def _timed(algo, seed, curve, train_seconds, timesteps):
+    return {"algorithm": algo, "seed": seed, "budget": timesteps, "final_return": curve[-1][1], "curve": curve,
+            "train_seconds": train_seconds, "timesteps": timesteps}
+
+
+def test_at_equal_learning_time_each_run_is_read_at_its_own_rate():
+    """A fast method that is behind at equal steps can be ahead at equal seconds: the slow built-in
+    (100 s for 200k steps) is read at 20 s, i.e. at 40k of its steps; ours (20 s for 2M) at its end."""
+    from benchmarks.report import equal_seconds, return_at_seconds, wall_clock_table
+
+    slow = [_timed("sb3/PPO", s, [[0, 0.0], [40_000, 10.0 + s], [200_000, 900.0 + s]], 100.0, 200_000)
+            for s in range(3)]
+    fast = [_timed("sb3/LSRS", s, [[0, 0.0], [200_000, 5.0 + s], [2_000_000, 500.0 + s]], 20.0, 2_000_000)
+            for s in range(3)]
+    assert return_at_seconds(slow[0], 20.0) == 10.0 and return_at_seconds(fast[0], 20.0) == 500.0
+    assert return_at_seconds(fast[0], 2.0) == 5.0  # 200k steps in 2 s
+    assert equal_seconds({"sb3/PPO": slow, "sb3/LSRS": fast}) == 20.0
+    table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/LSRS": fast}})
+    assert ("| mujoco/Hopper-v5 | 20 | sb3/PPO 11.0 [10.0, 12.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
+            "ours ahead | 1.00 [1.00, 1.00] |") in table
+    # records without learning seconds (old ones) leave the table out rather than guess
+    untimed = [{**r, "train_seconds": None} for r in slow]
+    assert wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": untimed, "sb3/LSRS": fast}}) == ""
+
+
+def test_every_suite_algorithm_has_a_look_of_its_own():
+    """Colour by method, line style by framework: no two of the full suite's curves look alike."""
+    from benchmarks.report import curve_style
+    from benchmarks.suites import SUITES
+
+    algorithms = SUITES["full"].algorithms
+    looks = {(str(curve_style(a)["color"]), curve_style(a)["linestyle"]) for a in algorithms}
+    assert len(looks) == len(algorithms)
+    assert curve_style("sb3/QVAC")["color"] == curve_style("torchrl/QVAC")["color"]
+    assert curve_style("sb3/QVAC")["linestyle"] != curve_style("torchrl/QVAC")["linestyle"]
 
 
 def test_bootstrap_intervals_are_reproducible_and_leave_numpys_generator_alone():
@@ -388,3 +439,16 @@ def test_ray_scaling_splits_an_iteration_and_projects_with_its_model():
     assert p48.rollout == pytest.approx(460 / 48 * 0.1) and p48.rollout + p48.waiting == pytest.approx(1.0)
     assert p48.overhead == pytest.approx(0.048) and p48.timesteps == 460_000
     assert project(460, step, 0.0, (0.0, 0.0)).total == pytest.approx(0.1)  # one episode each: one episode's time
+
+
+def test_records_say_how_they_were_made_and_the_report_says_it():
+    from benchmarks.report import how_made
+    from benchmarks.runner import execute
+
+    record = execute(RunSpec("random", "lqr/dean", 0, 400, EvalSchedule(every=200, episodes=1, final_episodes=1)),
+                     parallel_runs=2)
+    assert record["made_with"]["parallel_runs"] == 2 and record["made_with"]["load_average_at_start"] >= 0
+    old = {"status": "ok"}  # a record from before the runner kept this
+    line = how_made([record, record, old])
+    assert line.startswith("How the records were made: 2 with 2 run(s) at once, 1-min load at start median ")
+    assert line.endswith("; 1 made before the runner recorded it.")
