@@ -17,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .config import hyperparameters, resolve_policy_kwargs
+from .zoo_settings import with_schedules
 
 
 @dataclass
@@ -70,6 +71,30 @@ def _sb3_class(algorithm: str):
         raise RuntimeError(f"{algorithm}: {module}.{name} is not available ({err})") from err
 
 
+def sb3_setup(task_id: str, hyperparameters: dict[str, Any], seed: int, eval_seed: int):
+    """(training VecEnv, evaluation VecEnv, policy, the class's keywords) from a hyperparameter file's plain data:
+    ``n_envs`` copies seeded from ``seed``, VecNormalize as ``normalize`` says (True: observations and rewards,
+    the latter discounted by ``normalize_gamma``; "obs": observations only), ``policy_kwargs``' activation
+    names as torch classes and the zoo's ``lin_<x>`` as schedules."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from pg_ext.envs import make_vec_env
+
+    hp = dict(hyperparameters)
+    n_envs = int(hp.pop("n_envs", 1))
+    normalize = hp.pop("normalize", False)
+    normalize_gamma = hp.pop("normalize_gamma", 0.99)  # the reward normaliser's discount (VecNormalize's default)
+    policy = hp.pop("policy", "MlpPolicy")
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
+    env = make_vec_env(task_id, n_envs=n_envs, seed=seed)
+    eval_env = make_vec_env(task_id, n_envs=1, seed=eval_seed)
+    if normalize:
+        env = VecNormalize(env, norm_obs=True, norm_reward=normalize != "obs", gamma=normalize_gamma)
+        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
+    return env, eval_env, policy, with_schedules(hp)
+
+
 def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
     """Train an SB3-style class on ``make_vec_env(task_id)`` with an evaluation callback."""
     import torch
@@ -77,22 +102,13 @@ def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: Eval
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import VecNormalize, sync_envs_normalization
 
-    from pg_ext.envs import make_vec_env
 
     torch.set_num_threads(1)
     cls, fixed = _sb3_class(algorithm)
     hp = {**hyperparameters(algorithm, task_id), **fixed}
     config = dict(hp)
-    n_envs = int(hp.pop("n_envs", 1))
-    normalize = hp.pop("normalize", False)  # True: obs and reward; "obs": observations only
-    policy = hp.pop("policy", "MlpPolicy")
-    if "policy_kwargs" in hp:
-        hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
-    env = make_vec_env(task_id, n_envs=n_envs, seed=seed)
-    eval_env = make_vec_env(task_id, n_envs=1, seed=seed + 10_000)
-    if normalize:
-        env = VecNormalize(env, norm_obs=True, norm_reward=normalize != "obs")
-        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
+    env, eval_env, policy, hp = sb3_setup(task_id, hp, seed, seed + 10_000)
+    normalize = isinstance(env, VecNormalize)
     model = cls(policy, env, seed=seed, verbose=0, **hp)
 
     curve: list[tuple[int, float]] = []

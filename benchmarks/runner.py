@@ -35,6 +35,7 @@ from pg_ext.core.population import exit_with_parent
 from pg_ext.core.ray_backend import BACKENDS
 
 from .algorithms import EvalSchedule, get_runner
+from .config import settings_source
 
 LOCK_NAME = ".runs.lock"
 
@@ -86,6 +87,7 @@ def execute(spec: RunSpec, parallel_runs: int | None = None) -> dict[str, Any]:
     }
     start = time.perf_counter()
     try:
+        record["settings_source"] = settings_source(spec.algorithm, spec.task)
         outcome = get_runner(spec.algorithm)(spec.algorithm, spec.task, spec.seed, spec.budget, spec.schedule)
     except Exception as err:  # noqa: BLE001 - one failed run must not stop the suite
         record.update(status="error", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc(limit=8),

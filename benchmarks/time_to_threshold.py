@@ -22,11 +22,11 @@ run stops there. Seeds that do not: "not reached", with their best evaluation (a
 evaluation is made when the run ends at a cap).
 
 ``--anchors`` adds, on the same tasks and seeds, sb3-contrib ARS with rl-baselines3-zoo's
-settings (its ``hyperparams/ars.yml``, as ``tests/test_sb3_ars_names.py`` holds them;
+settings (the installed rl_zoo3's ``hyperparams/ars.yml``, read by :mod:`benchmarks.zoo_settings`;
 VecNormalize of the observations as the zoo does; ``--ars-envs`` envs, 8 by default where
 the zoo's file says 1 -- sb3-contrib counts every sub-env's steps, see
 ``python -m benchmarks.ars_steps``) and SB3 PPO with the zoo's ``ppo.yml`` settings (as
-``benchmarks/hyperparams/sb3_ppo.yaml`` has them; VecNormalize of observations and
+``benchmarks/hyperparams/sb3_ppo.yaml`` reads them from the installed rl_zoo3; VecNormalize of observations and
 rewards), each capped by wall-clock learning time only (``--anchor-seconds``), evaluated
 the same way.
 
@@ -40,12 +40,10 @@ half the seeds or more did not.
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import math
 import os
 import platform
-import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -53,14 +51,15 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .algorithms import sb3_setup
 from .config import hyperparameters, resolve_policy_kwargs
+from .zoo_settings import parse_zoo_value, zoo_settings
 
 DEFAULT_TASKS = ("mujoco/HalfCheetah-v5", "mujoco/Hopper-v5")
 #: --methods name -> (the hyperparameter file's algorithm, the pg_ext.sb3 class)
 METHODS = {"lsrs": ("sb3/LSRS", "LSRS"), "cem": ("sb3/CEM", "CEM")}
 ANCHOR_ARS, ANCHOR_PPO = "sb3-contrib ARS (zoo)", "SB3 PPO (zoo)"
 #: where rl-baselines3-zoo's ARS entries are held as data (read, not imported: no test dependencies)
-ZOO_ARS_SOURCE = Path(__file__).resolve().parent.parent / "tests" / "test_sb3_ars_names.py"
 EVAL_SEED_OFFSET = 10_000
 _CLOCK_EVERY = 64  # on_step calls between two looks at the clock (the wall-clock caps)
 
@@ -357,54 +356,14 @@ def run_method(method: str, task: str, seed: int, *, threshold: float, eval_ever
             model.env.close()
 
 
-def _literal(node: ast.AST) -> Any:
-    """A literal, or ``dict(key=literal, ...)`` (how the zoo and the test file write keyword sets)."""
-    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
-        return {kw.arg: _literal(kw.value) for kw in node.keywords}
-    if isinstance(node, ast.Dict):
-        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values)}
-    if isinstance(node, ast.List):
-        return [_literal(e) for e in node.elts]
-    if isinstance(node, ast.Tuple):
-        return tuple(_literal(e) for e in node.elts)
-    return ast.literal_eval(node)
-
-
-def zoo_ars_entries(source: Path = ZOO_ARS_SOURCE) -> tuple[dict[str, dict[str, Any]], tuple[str, ...]]:
-    """rl-baselines3-zoo's ARS entries (``ZOO_ARS_YML``) and the zoo's own keys (``ZOO_OWN_KEYS``), read
-    from the test file that holds them as data (parsed, not imported)."""
-    if not source.exists():
-        raise FileNotFoundError(f"{source} holds the zoo's ARS settings (ZOO_ARS_YML); it is missing")
-    found: dict[str, Any] = {}
-    for node in ast.parse(source.read_text()).body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
-            if node.targets[0].id in ("ZOO_ARS_YML", "ZOO_OWN_KEYS"):
-                found[node.targets[0].id] = _literal(node.value)
-    if "ZOO_ARS_YML" not in found:
-        raise ValueError(f"{source} has no ZOO_ARS_YML = {{...}} to read the zoo's ARS settings from")
-    return found["ZOO_ARS_YML"], tuple(found.get("ZOO_OWN_KEYS", ("n_envs", "n_timesteps", "normalize")))
-
-
-def _task_base(task: str) -> str:
-    """``mujoco/HalfCheetah-v5`` -> ``HalfCheetah``."""
-    return re.sub(r"-v\d+$", "", task.split("/")[-1])
-
-
 def zoo_ars_settings(task: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(ARS's keyword arguments, the VecNormalize keywords) of the zoo's entry for ``task`` (any version)."""
-    entries, own_keys = zoo_ars_entries()
-    keys = [k for k in entries if _task_base(k) == _task_base(task)]
-    if not keys:
-        raise ValueError(f"no rl-baselines3-zoo ARS entry for {task!r} in {ZOO_ARS_SOURCE.name} "
-                         f"(it holds {sorted(entries)})")
-    entry = dict(entries[sorted(keys)[-1]])
-    normalize = entry.get("normalize", False)
-    if isinstance(normalize, str):
-        normalize = _literal(ast.parse(normalize, mode="eval").body)
-    if normalize is True:
-        normalize = {"norm_obs": True, "norm_reward": True}
-    kwargs = {k: v for k, v in entry.items() if k not in own_keys}
-    return kwargs, (normalize or {})
+    """(ARS's keyword arguments, the VecNormalize keywords) of the installed rl_zoo3's ars.yml entry for ``task``."""
+    found = zoo_settings("ars", task)
+    if found is None:
+        raise ValueError(f"no rl-baselines3-zoo ARS entry for {task!r} (rl_zoo3's hyperparams/ars.yml)")
+    kwargs = {k: v for k, v in found[0].items() if k not in ("n_envs", "normalize", "normalize_gamma")}
+    normalize = found[0].get("normalize", False)
+    return kwargs, ({"norm_obs": True, "norm_reward": normalize is True} if normalize else {})
 
 
 def run_ars_anchor(task: str, seed: int, *, threshold: float, eval_every: int, max_seconds: float,
@@ -439,22 +398,10 @@ def run_ppo_anchor(task: str, seed: int, *, threshold: float, eval_every: int, m
                    eval_episodes: int = 3, max_steps: int = 10**12) -> RunRecord:
     """SB3 PPO with ``benchmarks/hyperparams/sb3_ppo.yaml``'s settings for ``task`` (the zoo's), time-capped."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from pg_ext.envs import make_vec_env
 
     hp = hyperparameters("sb3/PPO", task)
     settings = dict(hp)
-    n_envs = int(hp.pop("n_envs", 1))
-    normalize = hp.pop("normalize", False)
-    policy = hp.pop("policy", "MlpPolicy")
-    if "policy_kwargs" in hp:
-        hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
-    env = make_vec_env(task, n_envs=n_envs, seed=seed)
-    eval_env = make_vec_env(task, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
-    if normalize:
-        env = VecNormalize(env, norm_obs=True, norm_reward=normalize != "obs")
-        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
+    env, eval_env, policy, hp = sb3_setup(task, hp, seed, seed + EVAL_SEED_OFFSET)
     model = PPO(policy, env, seed=seed, verbose=0, **hp)
     try:
         return run_protocol(model, eval_env, task=task, method=ANCHOR_PPO, seed=seed, threshold=threshold,
@@ -530,7 +477,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             raise ValueError(f"--set {key}=...: the protocol sets {key} (use --seeds/--first-seed, --workers, "
                              "--envs-per-worker, --tasks)")
         try:
-            value = _literal(ast.parse(text.strip(), mode="eval").body)
+            value = parse_zoo_value(text.strip(), f"--set {key}")
         except (ValueError, SyntaxError):
             if not text.strip().isidentifier():
                 raise ValueError(f"--set {key}={text!r}: not a Python literal") from None

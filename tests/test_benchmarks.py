@@ -188,6 +188,79 @@ def test_hyperparameters_merge_defaults_with_task_values():
     assert hyperparameters("sb3/PG-mean", "lqr/dean")["policy"] == "MlpPolicy"
 
 
+# ---- the built-ins at their reference's settings, read from the installed rl_zoo3 (issue #21, item 1)
+
+def _zoo_yml(name: str) -> dict:
+    from importlib.resources import files
+
+    import yaml
+
+    return yaml.safe_load(files("rl_zoo3").joinpath(f"hyperparams/{name}.yml").read_text())
+
+
+def test_sb3_ppo_and_a2c_take_the_zoos_settings_where_it_has_the_task():
+    from benchmarks.config import settings_source
+
+    swimmer = hyperparameters("sb3/PPO", "mujoco/Swimmer-v5")
+    assert {k: swimmer[k] for k in ("n_envs", "n_steps", "batch_size", "learning_rate", "gae_lambda", "gamma")} == {
+        "n_envs": 4, "n_steps": 1024, "batch_size": 256, "learning_rate": 6e-4, "gae_lambda": 0.98, "gamma": 0.9999}
+    assert swimmer["normalize"] is True and swimmer["normalize_gamma"] == 0.9999  # the zoo's VecNormalize(gamma=)
+    zoo = _zoo_yml("ppo")["Swimmer-v4"]
+    assert {k: v for k, v in swimmer.items() if k not in ("normalize_gamma",)} == {
+        k: v for k, v in zoo.items() if k != "n_timesteps"}
+    assert settings_source("sb3/PPO", "mujoco/Swimmer-v5").endswith(
+        "hyperparams/ppo.yml: Swimmer-v4 (for mujoco/Swimmer-v5)")
+    pendulum = hyperparameters("sb3/A2C", "classic/Pendulum-v1")
+    assert pendulum["gamma"] == 0.9 and pendulum["learning_rate"] == "lin_7e-4"  # not the hand copy's 0.99, 7e-4
+    assert pendulum["policy_kwargs"] == {"log_std_init": -2, "ortho_init": False}
+    cheetah = hyperparameters("sb3/PPO", "mujoco/HalfCheetah-v5")["policy_kwargs"]
+    assert cheetah["activation_fn"] == "relu" and cheetah["net_arch"] == {"pi": [256, 256], "vf": [256, 256]}
+    # no zoo entry: the file's own, and the source says so
+    assert hyperparameters("sb3/A2C", "dmc/cheetah-run") == {"policy": "MlpPolicy", "n_envs": 1, "normalize": True}
+    assert settings_source("sb3/A2C", "dmc/cheetah-run") == (
+        "benchmarks/hyperparams/sb3_a2c.yaml tasks: dmc/cheetah-run (rl_zoo3's a2c.yml has no entry for "
+        "dmc/cheetah-run)")
+    assert settings_source("sb3/LSRS", "mujoco/Hopper-v5") == "benchmarks/hyperparams/sb3_lsrs.yaml tasks: mujoco/Hopper-v5"
+
+
+def test_the_zoos_syntax_becomes_plain_data_and_what_the_runner_cannot_build_is_refused():
+    from benchmarks.zoo_settings import parse_zoo_value, schedule_of, with_schedules
+
+    assert parse_zoo_value("dict(log_std_init=-2, activation_fn=nn.ReLU, net_arch=dict(pi=[64], vf=[64]))", "x") == {
+        "log_std_init": -2, "activation_fn": "relu", "net_arch": {"pi": [64], "vf": [64]}}
+    with pytest.raises(ValueError, match=r"x: cannot read \"os\.system\('ls'\)\" \(literals"):
+        parse_zoo_value("os.system('ls')", "x")  # parsed, never evaluated
+    linear = schedule_of("lin_0.5")
+    assert (linear(1.0), linear(0.5), linear(0.0)) == (0.5, 0.25, 0.0)  # x times the progress remaining
+    kept = with_schedules({"learning_rate": "lin_1e-3", "policy": "MlpPolicy", "gamma": 0.9})
+    assert callable(kept["learning_rate"]) and kept["policy"] == "MlpPolicy" and kept["gamma"] == 0.9
+
+
+def test_a_hand_copy_of_a_zoo_entry_and_unbuildable_zoo_keys_are_refused(tmp_path, monkeypatch):
+    import benchmarks.config as config
+    import benchmarks.zoo_settings as zoo_settings
+
+    (tmp_path / "sb3_ppo.yaml").write_text("zoo: ppo\ndefault: {policy: MlpPolicy}\n"
+                                            "tasks:\n  mujoco/Swimmer-v5: {gamma: 0.99}\n")
+    monkeypatch.setattr(config, "HYPERPARAMS_DIR", tmp_path)
+    with pytest.raises(ValueError, match=r"sb3_ppo\.yaml has an entry for mujoco/Swimmer-v5, which rl_zoo3's "
+                                         r"ppo\.yml has too"):
+        config.hyperparameters("sb3/PPO", "mujoco/Swimmer-v5")
+    monkeypatch.setattr(zoo_settings, "zoo_entry", lambda algo, task: ({"frame_stack": 4, "gamma": 0.9}, "X-v4"))
+    with pytest.raises(ValueError, match="X-v4 sets frame_stack, which the benchmark runner does not build"):
+        zoo_settings.zoo_settings("ppo", "mujoco/X-v5")
+
+
+def test_every_run_record_names_its_settings_source():
+    from benchmarks.runner import execute
+
+    record = execute(RunSpec("sb3/PPO", "classic/Pendulum-v1", 0, 64, EvalSchedule(every=64, episodes=1,
+                                                                                  final_episodes=1)))
+    assert record["status"] == "ok", record.get("error")
+    assert record["settings_source"].endswith("hyperparams/ppo.yml: Pendulum-v1 (for classic/Pendulum-v1)")
+    assert record["config"]["use_sde"] is True and record["config"]["n_envs"] == 4
+
+
 def test_the_main_job_starts_from_the_root_of_a_clone():
     """``python -m benchmarks`` from the repository root, as the README runs it (here: --list)."""
     import subprocess

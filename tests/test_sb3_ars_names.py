@@ -30,15 +30,6 @@ from pg_ext.torchrl import CEM as TorchRLCEM
 from pg_ext.torchrl import LSRS as TorchRLLSRS
 from pg_ext.torchrl import make_batched_env
 
-# rl-baselines3-zoo's entries, as data. Source: rl_zoo3 2.9.2 (``pip download --no-deps rl_zoo3==2.9.*``),
-# file rl_zoo3/hyperparams/ars.yml, keys "HalfCheetah-v4" and "Hopper-v4" (the zoo has no -v5 entries)
-ZOO_ARS_YML = {
-    "HalfCheetah-v4": dict(n_envs=1, policy="LinearPolicy", n_timesteps=1.25e7, learning_rate=0.02, delta_std=0.03,
-                           n_delta=32, n_top=4, alive_bonus_offset=0,
-                           normalize="dict(norm_obs=True, norm_reward=False)"),
-    "Hopper-v4": dict(n_envs=1, policy="LinearPolicy", n_timesteps=7e6, learning_rate=0.01, delta_std=0.025,
-                      n_delta=8, n_top=4, alive_bonus_offset=-1, normalize="dict(norm_obs=True, norm_reward=False)"),
-}
 ZOO_OWN_KEYS = ("n_envs", "n_timesteps", "normalize", "env_wrapper")  # the zoo's, not the algorithm's
 
 # one search written with ARS's names and with ours (both spellings of the step)
@@ -312,7 +303,11 @@ def test_with_bias_and_bias_together_are_refused():
 @pytest.mark.parametrize("zoo_name, task", [("HalfCheetah-v4", "mujoco/HalfCheetah-v5"),
                                             ("Hopper-v4", "mujoco/Hopper-v5")])
 def test_the_zoos_ars_settings_run_through_lsrs_unchanged(zoo_name, task):
-    hyperparams = {k: v for k, v in ZOO_ARS_YML[zoo_name].items() if k not in ZOO_OWN_KEYS}
+    from benchmarks.zoo_settings import zoo_entry
+
+    entry, env_id = zoo_entry("ars", task)  # the installed rl_zoo3's hyperparams/ars.yml
+    assert env_id == zoo_name
+    hyperparams = {k: v for k, v in entry.items() if k not in ZOO_OWN_KEYS}
     policy = hyperparams.pop("policy")
     model = LSRS(policy, task, seed=0, **hyperparams)
     cfg = model.searcher.config

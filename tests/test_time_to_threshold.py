@@ -166,7 +166,7 @@ def test_the_curve_is_the_same_for_one_and_two_workers():
 
 
 def test_zoo_ars_settings_are_the_zoos_own_file():
-    """The settings read from the test file's data are those of rl_zoo3's installed hyperparams/ars.yml."""
+    """The anchor's settings are rl_zoo3's installed hyperparams/ars.yml entry, the zoo's keys taken out."""
     from importlib.resources import files
 
     zoo = yaml.safe_load(files("rl_zoo3").joinpath("hyperparams/ars.yml").read_text())
@@ -175,8 +175,8 @@ def test_zoo_ars_settings_are_the_zoos_own_file():
         assert normalize == {"norm_obs": True, "norm_reward": False}
         assert kwargs == {k: v for k, v in zoo[key].items() if k not in ("n_envs", "n_timesteps", "normalize")}
     assert ttt.zoo_ars_settings("mujoco/Hopper-v5")[0]["alive_bonus_offset"] == -1
-    with pytest.raises(ValueError, match="no rl-baselines3-zoo ARS entry for 'classic/Pendulum-v1'"):
-        ttt.zoo_ars_settings(PENDULUM)
+    with pytest.raises(ValueError, match="no rl-baselines3-zoo ARS entry for 'dmc/cheetah-run'"):
+        ttt.zoo_ars_settings("dmc/cheetah-run")
 
 
 def test_the_anchors_run_time_capped_from_the_command(tmp_path):
