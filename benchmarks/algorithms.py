@@ -182,6 +182,58 @@ def _torchrl_actor_critic(env, hidden: list[int]):
     return actor, critic
 
 
+def torchrl_reference_models(env, hidden: list[int], scale_lb: float | None = None):
+    """The actor and critic TorchRL's own MuJoCo PPO and A2C examples build (sota-implementations/ppo and
+    /a2c, utils_mujoco.py): tanh MLPs, orthogonal weights (gain 1 for the actor, 0.01 for the critic) and zero
+    biases, the actor's loc only with a state-independent scale (AddStateIndependentNormalScale), a TanhNormal
+    without tanh on the loc."""
+    import torch
+    from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+    from torchrl.envs import ExplorationType
+    from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+    spec = env.action_spec
+    if not hasattr(spec, "space") or spec.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
+    obs_dim, act_dim = env.observation_spec["observation"].shape[-1], spec.shape[-1]
+    low, high = spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
+
+    def mlp(out_features: int, gain: float):
+        net = MLP(in_features=obs_dim, out_features=out_features, num_cells=hidden, activation_class=torch.nn.Tanh)
+        for layer in net.modules():
+            if isinstance(layer, torch.nn.Linear):
+                torch.nn.init.orthogonal_(layer.weight, gain)
+                layer.bias.data.zero_()
+        return net
+
+    scale = AddStateIndependentNormalScale(act_dim, **({} if scale_lb is None else {"scale_lb": scale_lb}))
+    actor = ProbabilisticActor(
+        TensorDictModule(torch.nn.Sequential(mlp(act_dim, 1.0), scale), in_keys=["observation"],
+                         out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high, "tanh_loc": False}, return_log_prob=True,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
+    critic = ValueOperator(mlp(1, 0.01), in_keys=["observation"])
+    return actor, critic
+
+
+def normalize_torchrl_observations(env, decay: float, eps: float, clip: float):
+    """Append TorchRL's running observation normalisation and a clip to ``env`` (as TorchRL's MuJoCo examples
+    wrap their envs: VecNorm, then ClipTransform to [-clip, clip]); returns the env and a function giving the
+    evaluation's transform: the statistics as they stand, frozen, and the same clip."""
+    from torchrl.envs import ClipTransform, Compose, VecNormV2
+
+    vecnorm = VecNormV2(in_keys=["observation"], decay=decay, eps=eps)
+    env.append_transform(vecnorm)
+    env.append_transform(ClipTransform(in_keys=["observation"], low=-clip, high=clip))
+
+    def frozen():
+        return Compose(vecnorm.frozen_copy(), ClipTransform(in_keys=["observation"], low=-clip, high=clip))
+
+    return env, frozen
+
+
 def torchrl_evaluate(env, policy, episodes: int, seed: int) -> tuple[float, float]:
     """Mean and std of the return of ``episodes`` deterministic rollouts (the distribution's mode)."""
     import torch
@@ -244,7 +296,8 @@ class BatchedEvaluation:
 
 
 def _run_torchrl_trainer(trainer, actor, seed: int, task_id: str, schedule: EvalSchedule,
-                         config: dict) -> RunOutcome:
+                         config: dict, eval_transform=None) -> RunOutcome:
+    """``eval_transform``: a function giving the evaluation env's transform (e.g. frozen observation statistics)."""
     curve: list[tuple[int, float]] = []
     timers = {"eval": 0.0}
     state = {"next": schedule.every}
@@ -252,7 +305,7 @@ def _run_torchrl_trainer(trainer, actor, seed: int, task_id: str, schedule: Eval
 
     def evaluate(episodes: int) -> tuple[float, float]:
         start = time.perf_counter()
-        out = evaluation(actor, episodes)
+        out = evaluation(actor, episodes, None if eval_transform is None else eval_transform())
         timers["eval"] += time.perf_counter() - start
         return out
 
@@ -278,7 +331,8 @@ def _run_torchrl_trainer(trainer, actor, seed: int, task_id: str, schedule: Eval
 
 
 def _torchrl_setup(algorithm: str, task_id: str, seed: int):
-    """One thread, the seed, the tuned hyperparameters, the task's env and an actor and critic of their size."""
+    """One thread, the seed, the hyperparameters, the task's env (observations normalised as the file's
+    ``observation_norm`` says) and TorchRL's reference actor and critic; the evaluation's transform."""
     import torch
 
     from pg_ext.envs import make_torchrl_env
@@ -287,20 +341,43 @@ def _torchrl_setup(algorithm: str, task_id: str, seed: int):
     torch.manual_seed(seed)
     hp = hyperparameters(algorithm, task_id)
     env = make_torchrl_env(task_id, seed=seed)
-    actor, critic = _torchrl_actor_critic(env, list(hp["hidden"]))
-    return hp, env, actor, critic
+    eval_transform = None
+    if hp.get("observation_norm"):
+        norm = hp["observation_norm"]
+        env, eval_transform = normalize_torchrl_observations(env, float(norm["decay"]), float(norm["eps"]),
+                                                             float(norm["clip"]))
+    actor, critic = torchrl_reference_models(env, list(hp["hidden"]), hp.get("scale_lb"))
+    return hp, env, actor, critic, eval_transform
+
+
+def _annealed(optimizer, updates: int):
+    """A scheduler taking the learning rate linearly to 0 over ``updates`` optimizer steps (TorchRL's examples'
+    ``anneal_lr``)."""
+    import torch
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: max(0.0, 1.0 - step / updates))
 
 
 def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
+    from torchrl.trainers import LRSchedulerHook
     from torchrl.trainers.algorithms import PPOTrainer
 
-    hp, env, actor, critic = _torchrl_setup(algorithm, task_id, seed)
+    hp, env, actor, critic, eval_transform = _torchrl_setup(algorithm, task_id, seed)
+    frames, minibatch, epochs = int(hp["frames_per_batch"]), int(hp["minibatch_size"]), int(hp["num_epochs"])
     trainer = PPOTrainer.from_env(
-        env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=int(hp["frames_per_batch"]),
-        minibatch_size=int(hp["minibatch_size"]), learning_rate=float(hp["learning_rate"]),
-        num_epochs=int(hp["num_epochs"]), progress_bar=False, seed=seed, enable_logging=False,
+        env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=frames, minibatch_size=minibatch,
+        learning_rate=float(hp["learning_rate"]), num_epochs=epochs, progress_bar=False, seed=seed,
+        enable_logging=False, clip_grad_norm=bool(hp.get("clip_grad_norm", True)),
+        loss_kwargs={k: hp[k] for k in ("clip_epsilon", "entropy_coeff", "critic_coeff", "loss_critic_type",
+                                        "normalize_advantage") if k in hp},
+        gae_kwargs={k: hp[k] for k in ("gamma", "lmbda", "average_gae") if k in hp},
     )
-    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp)
+    for group in trainer.optimizer.param_groups:
+        group["eps"] = float(hp.get("adam_eps", group["eps"]))
+    if hp.get("anneal_lr"):
+        updates = max(1, budget // frames) * epochs * max(1, frames // minibatch)
+        LRSchedulerHook(_annealed(trainer.optimizer, updates), interval="optim").register(trainer)
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp, eval_transform)
 
 
 def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedule: EvalSchedule) -> RunOutcome:
@@ -309,16 +386,18 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     from torchrl.objectives import A2CLoss
     from torchrl.trainers.algorithms import A2CTrainer
 
-    hp, env, actor, critic = _torchrl_setup(algorithm, task_id, seed)
+    hp, env, actor, critic, eval_transform = _torchrl_setup(algorithm, task_id, seed)
     frames_per_batch = int(hp["frames_per_batch"])
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=budget)
-    loss = A2CLoss(actor_network=actor, critic_network=critic)
+    loss = A2CLoss(actor_network=actor, critic_network=critic,
+                   **{k: hp[k] for k in ("entropy_coeff", "critic_coeff", "loss_critic_type") if k in hp})
     trainer = A2CTrainer(
         collector=collector, total_frames=budget, frame_skip=1, optim_steps_per_batch=1, loss_module=loss,
         optimizer=torch.optim.Adam(loss.parameters(), lr=float(hp["learning_rate"])), batch_size=frames_per_batch,
-        progress_bar=False, seed=seed, enable_logging=False,
+        progress_bar=False, seed=seed, enable_logging=False, clip_grad_norm=bool(hp.get("clip_grad_norm", True)),
+        **{k: hp[k] for k in ("gamma", "lmbda") if k in hp},
     )
-    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp)
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp, eval_transform)
 
 
 def _linear_policy_module(env):

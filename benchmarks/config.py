@@ -78,6 +78,8 @@ def settings_source(algorithm: str, task_id: str) -> str:
                                                    else " default")
     if data.get("zoo"):
         own += f" (rl_zoo3's {data['zoo']}.yml has no entry for {task_id})"
+    if data.get("source"):
+        own += f": {data['source']}"
     return own
 
 

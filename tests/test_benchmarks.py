@@ -525,3 +525,47 @@ def test_records_say_how_they_were_made_and_the_report_says_it():
     line = how_made([record, record, old])
     assert line.startswith("How the records were made: 2 with 2 run(s) at once, 1-min load at start median ")
     assert line.endswith("; 1 made before the runner recorded it.")
+
+
+def test_torchrl_ppo_and_a2c_run_as_torchrls_own_mujoco_examples():
+    """VecNorm and a clip on the observations, the examples' actor and critic, statistics frozen for evaluation."""
+    import torch
+    from tensordict.nn import AddStateIndependentNormalScale
+    from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
+    from torchrl.modules import TanhNormal
+
+    from benchmarks.algorithms import _annealed, _torchrl_setup
+    from pg_ext.envs import make_torchrl_env
+    from benchmarks.config import settings_source
+
+    hp, env, actor, critic, eval_transform = _torchrl_setup("torchrl/PPO", "mujoco/Hopper-v5", 0)
+    kinds = [type(t) for t in env.transform]
+    assert kinds[-2:] == [VecNormV2, ClipTransform]
+    assert (hp["frames_per_batch"], hp["minibatch_size"], hp["num_epochs"], hp["critic_coeff"]) == (2048, 64, 10, 0.25)
+    assert actor[-1].distribution_class is TanhNormal and actor[-1].distribution_kwargs["tanh_loc"] is False
+    assert any(isinstance(m, AddStateIndependentNormalScale) for m in actor.modules())
+    critic_weights = [m.weight for m in critic.modules() if isinstance(m, torch.nn.Linear)]
+    # orthogonal with gain 0.01: the output layer's one row has norm 0.01
+    assert torch.linalg.norm(critic_weights[-1]).item() == pytest.approx(0.01, rel=1e-4)
+    env.rollout(20, actor)  # the running statistics move
+    stats = env.transform[-2]
+    loc = stats.to_observation_norm().loc.clone()
+    frozen = eval_transform()
+    assert frozen[0].frozen and not stats.frozen
+    TransformedEnv(make_torchrl_env("mujoco/Hopper-v5", seed=1), frozen).rollout(30, actor)
+    assert torch.equal(stats.to_observation_norm().loc, loc)  # the evaluation's copy leaves them alone
+    assert torch.equal(frozen[0].to_observation_norm().loc, loc)
+    env.rollout(5, actor)
+    assert not torch.equal(stats.to_observation_norm().loc, loc)  # while training moves them on
+    assert "sota-implementations/ppo" in settings_source("torchrl/PPO", "mujoco/Hopper-v5")
+    # anneal_lr: linear to 0 over the updates
+    optimizer = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=3e-4)
+    scheduler = _annealed(optimizer, 4)
+    lrs = []
+    for _ in range(4):
+        optimizer.step()
+        scheduler.step()
+        lrs.append(optimizer.param_groups[0]["lr"])
+    assert lrs == pytest.approx([2.25e-4, 1.5e-4, 0.75e-4, 0.0])
+    a2c = _torchrl_setup("torchrl/A2C", "mujoco/Hopper-v5", 0)[0]
+    assert (a2c["frames_per_batch"], a2c["learning_rate"], a2c["observation_norm"]["decay"]) == (64, 3e-4, 0.9999)
