@@ -350,6 +350,14 @@ def _torchrl_setup(algorithm: str, task_id: str, seed: int):
     return hp, env, actor, critic, eval_transform
 
 
+def _clipping(hp: dict[str, Any]) -> dict[str, Any]:
+    """TorchRL trainers' gradient clipping: ``clip_grad_norm: false`` means none at all (a trainer with a
+    ``clip_norm`` but ``clip_grad_norm=False`` clips each gradient value instead; PPOTrainer.from_env sets 1.0)."""
+    if hp.get("clip_grad_norm", True):
+        return {"clip_grad_norm": True, **({"clip_norm": float(hp["clip_norm"])} if "clip_norm" in hp else {})}
+    return {"clip_grad_norm": False, "clip_norm": None}
+
+
 def _annealed(optimizer, updates: int):
     """A scheduler taking the learning rate linearly to 0 over ``updates`` optimizer steps (TorchRL's examples'
     ``anneal_lr``)."""
@@ -367,7 +375,7 @@ def run_torchrl_ppo(algorithm: str, task_id: str, seed: int, budget: int, schedu
     trainer = PPOTrainer.from_env(
         env, actor=actor, critic=critic, total_frames=budget, frames_per_batch=frames, minibatch_size=minibatch,
         learning_rate=float(hp["learning_rate"]), num_epochs=epochs, progress_bar=False, seed=seed,
-        enable_logging=False, clip_grad_norm=bool(hp.get("clip_grad_norm", True)),
+        enable_logging=False, **_clipping(hp),
         loss_kwargs={k: hp[k] for k in ("clip_epsilon", "entropy_coeff", "critic_coeff", "loss_critic_type",
                                         "normalize_advantage") if k in hp},
         gae_kwargs={k: hp[k] for k in ("gamma", "lmbda", "average_gae") if k in hp},
@@ -384,6 +392,7 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     import torch
     from torchrl.collectors import Collector
     from torchrl.objectives import A2CLoss
+    from torchrl.objectives.value import GAE
     from torchrl.trainers.algorithms import A2CTrainer
 
     hp, env, actor, critic, eval_transform = _torchrl_setup(algorithm, task_id, seed)
@@ -391,11 +400,13 @@ def run_torchrl_a2c(algorithm: str, task_id: str, seed: int, budget: int, schedu
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=budget)
     loss = A2CLoss(actor_network=actor, critic_network=critic,
                    **{k: hp[k] for k in ("entropy_coeff", "critic_coeff", "loss_critic_type") if k in hp})
+    # the example's advantage: GAE without standardising it over the batch (the trainer's own GAE averages)
+    gae = GAE(value_network=critic, average_gae=bool(hp.get("average_gae", False)),
+              **{k: hp[k] for k in ("gamma", "lmbda") if k in hp})
     trainer = A2CTrainer(
         collector=collector, total_frames=budget, frame_skip=1, optim_steps_per_batch=1, loss_module=loss,
         optimizer=torch.optim.Adam(loss.parameters(), lr=float(hp["learning_rate"])), batch_size=frames_per_batch,
-        progress_bar=False, seed=seed, enable_logging=False, clip_grad_norm=bool(hp.get("clip_grad_norm", True)),
-        **{k: hp[k] for k in ("gamma", "lmbda") if k in hp},
+        progress_bar=False, seed=seed, enable_logging=False, gae=gae, **_clipping(hp),
     )
     return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, hp, eval_transform)
 

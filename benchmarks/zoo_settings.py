@@ -4,8 +4,9 @@ A hyperparameter file of ours that says ``zoo: ppo`` (``benchmarks/hyperparams/s
 takes its settings for a task from ``rl_zoo3/hyperparams/ppo.yml`` where the zoo has an
 entry for it, not from a hand copy:
 
-- task ids map to the zoo's env ids: ``mujoco/<Name>-v5`` -> ``<Name>-v4`` (the zoo's MuJoCo
-  entries are tuned on v4, whose dynamics v5 keeps), ``classic/<id>`` -> ``<id>``; dm-control
+- task ids map to the zoo's env ids: ``mujoco/<Name>-v5`` -> ``<Name>-v4`` (the zoo has no v5
+  entries; its MuJoCo entries are tuned on v4, and v5 changes some details, e.g. Walker2d's foot
+  friction and the healthy reward of Hopper and Walker2d), ``classic/<id>`` -> ``<id>``; dm-control
   and the LQR have no zoo entry, and the file's own ``tasks:`` entry is used (it must say why);
 - the zoo's value syntax becomes our plain data: ``policy_kwargs: "dict(log_std_init=-2,
   activation_fn=nn.ReLU, ...)"`` is parsed (not evaluated) into a dict with ``activation_fn:

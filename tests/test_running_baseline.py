@@ -264,3 +264,46 @@ def test_the_diagnostics_optimal_on_the_running_mean_is_core_optimal_on_those_va
     # the values of the third batch are the first two batches' per-step mean, decayed
     w = [step_weights(b, "reward_to_go", 1.0, False) for b in batches[:2]]
     torch.testing.assert_close(m.baseline[0], (0.5 * w[0].sum(0) + w[1].sum(0)) / (0.5 * 4 + 4))
+
+
+def test_the_per_step_optimal_baseline_against_a_hand_loop(policy):
+    """b_ik = sum_j psi_jik^2 w_jk / sum_j psi_jik^2 from the earlier batches' decayed sums (the first: its own),
+    then (1/n) sum_j sum_k psi_jik (w_jk - b_ik); with psi^2 alike across trajectories it is the per-step mean."""
+    from torch.func import grad
+
+    from pg_ext.core.score import ParamLayout
+    from pg_ext.diagnostics.signal import per_step_optimal_gradient, step_scores
+
+    lp, params = policy
+    gen = torch.Generator().manual_seed(5)
+    first, second = _batch(gen), _batch(gen)
+    layout = ParamLayout.of(params)
+    psi = step_scores(lp, params, second)
+    for j in (0, 3):
+        for k in (0, 9):
+            o, a = second.obs[j, k][None], second.actions[j, k][None]
+            hand = grad(lambda p, o=o, a=a: lp(p, o, a)[0])(params)
+            torch.testing.assert_close(psi[j, k], layout.flatten(hand), rtol=1e-12, atol=1e-12)
+    g1, history = per_step_optimal_gradient(lp, params, first, gamma=0.99, state_discount=False, history=None,
+                                            decay=0.9)
+    g2, history2 = per_step_optimal_gradient(lp, params, second, gamma=0.99, state_discount=False, history=history,
+                                             decay=0.9)
+    w1, w2 = (step_weights(b, "reward_to_go", 0.99, False) for b in (first, second))
+    psi1 = step_scores(lp, params, first)
+    num, den = (psi1 ** 2 * w1[..., None]).sum(0), (psi1 ** 2).sum(0)
+    torch.testing.assert_close(g1, (psi1 * (w1[..., None] - num / den)).sum(1).mean(0))
+    expected = torch.zeros_like(g2)
+    for j in range(second.n):
+        for k in range(second.horizon):
+            expected += psi[j, k] * (w2[j, k] - num[k] / den[k])
+    torch.testing.assert_close(g2, expected / second.n)
+    torch.testing.assert_close(history2.numerator, 0.9 * num + (psi ** 2 * w2[..., None]).sum(0))
+    # a baseline equal for every parameter: the per-step running mean's gradient
+    mean = policy_gradient(lp, params, second, baseline="mean", mean_estimate="running", form="reward_to_go",
+                           gamma=0.99, state_discount=False, history_decay=0.9,
+                           history=BaselineHistory(w1.sum(0), torch.full((first.horizon,), float(first.n),
+                                                                        dtype=w1.dtype)))
+    flat = BaselineHistory((w1.sum(0) / first.n)[:, None].expand_as(num).contiguous(), torch.ones_like(num))
+    g_mean_like, _ = per_step_optimal_gradient(lp, params, second, gamma=0.99, state_discount=False, history=flat,
+                                               decay=0.9)
+    torch.testing.assert_close(g_mean_like, mean.grad)

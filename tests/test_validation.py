@@ -443,23 +443,26 @@ def test_an_unknown_keyword_is_a_type_error_naming_the_closest_argument(build, t
 
 
 def test_the_keywords_after_the_hyperparameters_take_their_defaults_from_one_table():
-    """SB3's own arguments and the evaluation options are defaulted once (a table per face), not per class."""
+    """SB3's own arguments and the evaluation options are defaulted once (a table per face), not per class,
+    and those tables hold SB3's and the project's documented values."""
     from pg_ext.sb3._env import SB3_ARGUMENT_DEFAULTS
     from pg_ext.sb3._population_glue import SEARCH_ARGUMENT_DEFAULTS
     from pg_ext.torchrl.search import SEARCH_OPTION_DEFAULTS
 
+    assert SB3_ARGUMENT_DEFAULTS == {"policy_kwargs": None, "stats_window_size": 100, "tensorboard_log": None,
+                                     "verbose": 0, "seed": None, "device": "auto", "_init_setup_model": True}
     for model in (CEM("LinearPolicy", PENDULUM), LSRS("LinearPolicy", PENDULUM)):
-        assert (model.n_workers, model.backend, model.evaluation, model.worker_timeout) == tuple(
-            SEARCH_ARGUMENT_DEFAULTS[k] for k in ("n_workers", "backend", "evaluation", "worker_timeout"))
+        assert (model.n_workers, model.envs_per_worker, model.backend, model.evaluation, model.worker_timeout,
+                model.ray_address) == (1, 8, "local", "auto", None, None)
         assert model.device.type == SEARCH_ARGUMENT_DEFAULTS["device"] == "cpu"
-        assert model._stats_window_size == SB3_ARGUMENT_DEFAULTS["stats_window_size"]
+        assert model._stats_window_size == 100 and model.seed is None and model.verbose == 0
     for model in (PG("MlpPolicy", PENDULUM), QVAC("MlpPolicy", PENDULUM)):
-        assert (model.seed, model.verbose, model.tensorboard_log) == (None, 0, None)
-        assert model._stats_window_size == SB3_ARGUMENT_DEFAULTS["stats_window_size"]
+        assert (model.seed, model.verbose, model.tensorboard_log, model._stats_window_size) == (None, 0, None, 100)
     given = PG("MlpPolicy", PENDULUM, seed=7, stats_window_size=5, _init_setup_model=False)
     assert (given.seed, given._stats_window_size) == (7, 5) and not hasattr(given, "policy")  # not set up
+    assert SEARCH_OPTION_DEFAULTS["envs_per_worker"] == 8
     for cls in (TorchRLLSRS, TorchRLCEM):
         search = _torchrl_search(cls)
-        assert (search.seed, search.observation_key, search.log_interval) == tuple(
-            SEARCH_OPTION_DEFAULTS[k] for k in ("seed", "observation_key", "log_interval"))
+        assert (search.seed, search.observation_key, search.log_interval, search.max_episode_steps) == (
+            0, "observation", 1, None)
         assert _torchrl_search(cls, seed=5).seed == 5

@@ -1,8 +1,9 @@
 # TorchRL A2C, the framework's own A2CTrainer, configured as TorchRL's MuJoCo example does
 # (pytorch/rl sota-implementations/a2c: config_mujoco.yaml, utils_mujoco.py, a2c_mujoco.py):
 # observations through VecNorm (its default decay 0.9999, eps 1e-4) and clipped to [-10, 10]; the
-# same tanh MLP actor and critic as the PPO example's (two 64-unit layers, state-independent scale);
-# 64 frames a batch, one update each, Adam 3e-4 (not annealed), GAE gamma 0.99 lambda 0.95, critic
+# same tanh MLP actor and critic as the PPO example's (two 64-unit layers, state-independent scale
+# with its default floor 1e-4, where the PPO example sets 1e-8); 64 frames a batch, one update each,
+# Adam 3e-4 (not annealed), GAE gamma 0.99 lambda 0.95 without averaging the advantages, critic
 # coefficient 0.25, no entropy bonus, l2 critic loss, no gradient clipping. The evaluation env
 # reads the training statistics, frozen.
 algorithm: torchrl/A2C

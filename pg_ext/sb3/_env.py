@@ -67,10 +67,6 @@ def check_options(owner: str, **values: Any) -> dict[str, Any]:
     return validate_hyperparameters(owner, _OPTIONS, values)
 
 
-# the arguments of every pg_ext algorithm's constructor that SB3's BaseAlgorithm.__init__ takes as they are given
-BASE_ALGORITHM_ARGUMENTS = ("policy_kwargs", "stats_window_size", "tensorboard_log", "verbose", "seed", "device")
-
-
 class SB3Arguments(TypedDict, total=False):
     """SB3's own constructor arguments, which every pg_ext algorithm takes as keywords after the method's
     hyperparameters (``**sb3_arguments``); their defaults are :data:`SB3_ARGUMENT_DEFAULTS`, set once here
@@ -87,8 +83,8 @@ class SB3Arguments(TypedDict, total=False):
 
 SB3_ARGUMENT_DEFAULTS: dict[str, Any] = {"policy_kwargs": None, "stats_window_size": 100, "tensorboard_log": None,
                                          "verbose": 0, "seed": None, "device": "auto", "_init_setup_model": True}
-
-
+# those SB3's BaseAlgorithm.__init__ takes as they are given (the set-up flag is the algorithm's own)
+BASE_ALGORITHM_ARGUMENTS = tuple(name for name in SB3_ARGUMENT_DEFAULTS if name != "_init_setup_model")
 
 
 def base_algorithm_arguments(arguments: Mapping[str, Any]) -> dict[str, Any]:

@@ -87,8 +87,6 @@ __all__ = ["EpisodeBuffer", "EpisodicOnPolicyAlgorithm", "Segment", "TorchRNG"]
 
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicOnPolicyAlgorithm")
 
-# an episode in progress that has not ended this many VecEnv steps after the cut-off is
-# taken to have no time limit
 # the docs of PG's and QVAC's spaces and of SB3's own arguments (one text for both classes)
 ACTOR_SPACES_DOC = """Spaces: those of SB3's A2C and PPO -- actions ``Box`` (any shape), ``Discrete``,
     ``MultiDiscrete``, ``MultiBinary``; observations the same and ``Dict`` (the docs'
@@ -110,6 +108,8 @@ ACTOR_SB3_PARAMS_DOC = """:param stats_window_size: episodes averaged in ``rollo
     :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
     :param _init_setup_model: build the networks at construction"""
 
+# an episode in progress that has not ended this many VecEnv steps after the cut-off is
+# taken to have no time limit
 _MAX_WAIT_STEPS = 100_000
 
 #: the hyperparameters of PG's and QVAC's constructors that :class:`EpisodicOnPolicyAlgorithm` handles itself

@@ -6,7 +6,7 @@ from typing import Any, ClassVar, TypeVar
 
 import torch as th
 from typing_extensions import Unpack
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from pg_ext.core.population import PopulationResult
 from pg_ext.core.searchers import LSRSConfig, LSRSSearcher
@@ -196,8 +196,17 @@ class LSRS(PopulationAlgorithm):
         return super().load(path, env=env, device=device, custom_objects=custom_objects,
                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
 
-    def learn(self: SelfLSRS, *args, async_eval: Any = None, **kwargs) -> SelfLSRS:
-        """SB3's ``learn``: the arguments of :meth:`PopulationAlgorithm.learn`, and ``async_eval``, sb3-contrib ARS's.
+    def learn(
+        self: SelfLSRS,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        async_eval: Any = None,  # where sb3-contrib ARS has it, so positional ARS calls mean the same
+        progress_bar: bool = False,
+    ) -> SelfLSRS:
+        """SB3's ``learn`` (see :meth:`PopulationAlgorithm.learn`) in sb3-contrib ARS's order, with its ``async_eval``.
 
         :param async_eval: must be None: LSRS evaluates populations in its own worker
             processes; for ARS's ``AsyncEval`` give the constructor ``n_workers`` and ``env``
@@ -210,7 +219,8 @@ class LSRS(PopulationAlgorithm):
                 f"its own worker processes: construct it with n_workers={n} and env as a task or gymnasium id (or "
                 "worker_env=<id or picklable env factory>) and call learn() without async_eval"
             )
-        return super().learn(*args, **kwargs)
+        return super().learn(total_timesteps, callback=callback, log_interval=log_interval, tb_log_name=tb_log_name,
+                             reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar)
 
     def _record(self, info: dict[str, float], result: PopulationResult) -> None:
         cfg = self._searcher.config
