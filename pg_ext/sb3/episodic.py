@@ -339,8 +339,10 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
         """
         owner = type(self).__name__
         not_own = {*SHARED_HYPERPARAMETERS, "self", "__class__", "policy", "env", "critic_kwargs", "sb3_arguments"}
-        own = self._validate(owner, **{k: v for k, v in arguments.items() if k not in not_own})
+        own_given = {k: v for k, v in arguments.items() if k not in not_own}
+        # an unknown keyword first, as Python itself would refuse it before the body runs
         arguments = {**arguments, **keyword_arguments(type(self), sb3_arguments, SB3_ARGUMENT_DEFAULTS)}
+        own = self._validate(owner, **own_given)
         self._check_combinations(own)
         hp = self._validate(owner, **{name: arguments[name] for name in SHARED_HYPERPARAMETERS})
         check_options(owner, **{name: arguments[name] for name in ("stats_window_size", "seed", "verbose")})
