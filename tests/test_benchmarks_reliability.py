@@ -32,9 +32,9 @@ def _counting_execute(monkeypatch):
     """Replace the runner's execute by one that records which keys it ran."""
     ran, execute = [], runner.execute
 
-    def counted(spec):
+    def counted(spec, parallel_runs=None):
         ran.append(spec.key)
-        return execute(spec)
+        return execute(spec, parallel_runs)
 
     monkeypatch.setattr(runner, "execute", counted)
     return ran
