@@ -331,7 +331,7 @@ def wall_clock_table(grouped) -> str:
         if theirs is None or ours is None:
             continue
         p = _p_text([at_seconds(r) for r in by_algo[ours[0]]], [at_seconds(r) for r in by_algo[theirs[0]]])
-        lines.append(f"| {task} | {seconds:,.0f} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
+        lines.append(f"| {task} | {seconds:,.1f} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
                      f"{fmt(ours[0], *ours[2], ours[1])} | {_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | "
                      f"{p} |")
     return "\n".join(lines) if len(lines) > 4 else ""

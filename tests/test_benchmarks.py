@@ -123,7 +123,7 @@ def test_at_equal_learning_time_each_run_is_read_at_its_own_rate():
     assert return_at_seconds(fast[0], 2.0) == 5.0  # 200k steps in 2 s
     assert equal_seconds({"sb3/PPO": slow, "sb3/LSRS": fast}) == 20.0
     table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/LSRS": fast}})
-    assert ("| mujoco/Hopper-v5 | 20 | sb3/PPO 11.0 [10.0, 12.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
+    assert ("| mujoco/Hopper-v5 | 20.0 | sb3/PPO 11.0 [10.0, 12.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
             "ours ahead | 1.00 [1.00, 1.00] |") in table
     # records without learning seconds (old ones) leave the table out rather than guess
     untimed = [{**r, "train_seconds": None} for r in slow]
