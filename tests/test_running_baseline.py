@@ -272,7 +272,7 @@ def test_the_per_step_optimal_baseline_against_a_hand_loop(policy):
     from torch.func import grad
 
     from pg_ext.core.score import ParamLayout
-    from pg_ext.diagnostics.signal import per_step_optimal_gradient, step_scores
+    from pg_ext.core.score import per_step_optimal_gradient, step_scores
 
     lp, params = policy
     gen = torch.Generator().manual_seed(5)

@@ -53,10 +53,12 @@ __all__ = [
     "optimal_baseline_leave_one_out",
     "optimal_baseline_moments",
     "optimal_baseline_of_history",
+    "per_step_optimal_gradient",
     "policy_gradient",
     "policy_parameters",
     "scores_and_weighted_scores",
     "set_ascent_grad",
+    "step_scores",
     "step_weights",
     "trajectory_scores",
     "weighted_trajectory_scores",
@@ -545,6 +547,40 @@ def optimal_baseline_leave_one_out(weighted: torch.Tensor, scores: torch.Tensor)
     num = _sum_of_others(weighted * scores, -2)
     den = _sum_of_others(gg, -2)
     return _safe_div(num, den, _others_ok(den, gg, -2))
+
+
+def step_scores(log_prob_fn, params, batch: TrajectoryBatch) -> torch.Tensor:
+    """psi_k = grad log u_theta(u_k | x_k) per trajectory and step, ``(n, T, p)``, zero on padding."""
+    def one(p, o, a):
+        return log_prob_fn(p, o[None], a[None])[0]
+
+    per_step = vmap(vmap(grad(one), in_dims=(None, 0, 0)), in_dims=(None, 0, 0))(params, batch.obs, batch.actions)
+    psi = ParamLayout.of(params).flatten(per_step, batch_dims=2)
+    return psi * batch.step_mask()[..., None].to(psi)
+
+
+def per_step_optimal_gradient(log_prob_fn, params, batch: TrajectoryBatch, *, gamma: float, state_discount: bool,
+                              history: BaselineHistory | None, decay: float) -> tuple[torch.Tensor, BaselineHistory]:
+    """(8.11) with the per-parameter, per-step baseline b_ik = E[psi_ik^2 w_k] / E[psi_ik^2].
+
+    8.3.1's example 2 minimises the variance of one constant per parameter; applied to each term
+    psi_ik (w_k - b_ik) of the reward-to-go form it gives this ratio (ignoring the covariance
+    between steps). b is read from ``history``, the earlier batches' decayed sums of
+    sum_j psi_ik^2 w_k and sum_j psi_ik^2 (``(T, p)``; the first batch uses its own), so it is
+    independent of the batch it is applied to. Returns the estimate ``(p,)`` and the history
+    including this batch. Episodes of one fixed length only (no padding of the history).
+    """
+    psi = step_scores(log_prob_fn, params, batch)
+    w = step_weights(batch, "reward_to_go", gamma, state_discount)
+    squares = psi * psi
+    num, den = (squares * w[..., None]).sum(0), squares.sum(0)
+    if history is not None and history.numerator.shape != num.shape:
+        raise ValueError(f"per-step history of shape {tuple(history.numerator.shape)}; this batch's sums are "
+                         f"{tuple(num.shape)} (episodes of another length?)")
+    source = (num, den) if history is None else (history.numerator.to(num), history.denominator.to(den))
+    b = torch.where(source[1] > 0, source[0] / torch.where(source[1] > 0, source[1], 1.0), 0.0)
+    estimate = (psi * (w[..., None] - b)).sum(1).mean(0)
+    return estimate, BaselineHistory.of(num, den, history, decay)
 
 
 # --------------------------------------------------------------------------- estimator

@@ -35,10 +35,9 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from pg_ext.core.configs import PG_DEFAULTS
-from pg_ext.core.score import BaselineHistory, ParamLayout, TrajectoryBatch, policy_gradient, step_weights
+from pg_ext.core.score import BaselineHistory, TrajectoryBatch, per_step_optimal_gradient, policy_gradient
 
 __all__ = [
     "SIGNAL_ESTIMATORS",
@@ -61,45 +60,9 @@ SIGNAL_ESTIMATORS: dict[str, dict] = {
     # (the finite-horizon value depends on the time to go), the optimal constant on top (8.10)
     "mean + optimal (running)": {"baseline": "optimal", "optimal_estimate": "running", "on_running_mean": True},
     # example 2 term by term: b_ik = E[psi_ik^2 w_k] / E[psi_ik^2] per parameter i and step k, the
-    # per-step mean a special case (b_ik = b_k); diagnostics only (:func:`per_step_optimal_gradient`)
+    # per-step mean a special case (b_ik = b_k); diagnostics only (core's :func:`~pg_ext.core.score.per_step_optimal_gradient`)
     "optimal per step (running)": {"per_step_optimal": True},
 }
-
-
-def step_scores(log_prob_fn, params, batch: TrajectoryBatch) -> torch.Tensor:
-    """psi_k = grad log u_theta(u_k | x_k) per trajectory and step, ``(n, T, p)``, zero on padding."""
-    from torch.func import grad, vmap
-
-    def one(p, o, a):
-        return log_prob_fn(p, o[None], a[None])[0]
-
-    per_step = vmap(vmap(grad(one), in_dims=(None, 0, 0)), in_dims=(None, 0, 0))(params, batch.obs, batch.actions)
-    psi = ParamLayout.of(params).flatten(per_step, batch_dims=2)
-    return psi * batch.step_mask()[..., None].to(psi)
-
-
-def per_step_optimal_gradient(log_prob_fn, params, batch: TrajectoryBatch, *, gamma: float, state_discount: bool,
-                              history: BaselineHistory | None, decay: float) -> tuple[torch.Tensor, BaselineHistory]:
-    """(8.11) with the per-parameter, per-step baseline b_ik = E[psi_ik^2 w_k] / E[psi_ik^2].
-
-    8.3.1's example 2 minimises the variance of one constant per parameter; applied to each term
-    psi_ik (w_k - b_ik) of the reward-to-go form it gives this ratio (ignoring the covariance
-    between steps). b is read from ``history``, the earlier batches' decayed sums of
-    sum_j psi_ik^2 w_k and sum_j psi_ik^2 (``(T, p)``; the first batch uses its own), so it is
-    independent of the batch it is applied to. Returns the estimate ``(p,)`` and the history
-    including this batch. Episodes of one fixed length only (no padding of the history).
-    """
-    psi = step_scores(log_prob_fn, params, batch)
-    w = step_weights(batch, "reward_to_go", gamma, state_discount)
-    squares = psi * psi
-    num, den = (squares * w[..., None]).sum(0), squares.sum(0)
-    if history is not None and history.numerator.shape != num.shape:
-        raise ValueError(f"per-step history of shape {tuple(history.numerator.shape)}; this batch's sums are "
-                         f"{tuple(num.shape)} (episodes of another length?)")
-    source = (num, den) if history is None else (history.numerator.to(num), history.denominator.to(den))
-    b = torch.where(source[1] > 0, source[0] / torch.where(source[1] > 0, source[1], 1.0), 0.0)
-    estimate = (psi * (w[..., None] - b)).sum(1).mean(0)
-    return estimate, BaselineHistory.of(num, den, history, decay)
 
 
 def _rows(G) -> np.ndarray:
