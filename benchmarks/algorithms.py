@@ -152,20 +152,26 @@ def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: Eval
 # --------------------------------------------------------------------------------------
 
 
+def _continuous_action_spec(env):
+    """(action spec, observation size, action size, one sub-env's low and high bounds) of a TorchRL env with a
+    continuous action space (ValueError otherwise). One sub-env's bounds: a batched env's spec has a leading
+    batch axis that must not reach TanhNormal, which broadcasts low/high against (batch, time, act_dim) samples."""
+    import torch
+
+    spec = env.action_spec
+    if not hasattr(spec, "space") or spec.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
+    obs_dim, act_dim = env.observation_spec["observation"].shape[-1], spec.shape[-1]
+    return spec, obs_dim, act_dim, spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
+
+
 def _torchrl_actor_critic(env, hidden: list[int]):
     """An MLP TanhNormal actor and an MLP value critic, built the way TorchRL's examples do."""
     import torch
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-    spec = env.action_spec
-    if not hasattr(spec, "space") or spec.dtype not in (torch.float32, torch.float64):
-        raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
-    obs_dim = env.observation_spec["observation"].shape[-1]
-    act_dim = spec.shape[-1]
-    # one sub-env's bounds: a batched env's spec has a leading batch axis that must not
-    # reach TanhNormal, which broadcasts low/high against (batch, time, act_dim) samples
-    low, high = spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
+    spec, obs_dim, act_dim, low, high = _continuous_action_spec(env)
     actor_net = torch.nn.Sequential(
         MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=torch.nn.Tanh),
         NormalParamExtractor(),
@@ -192,11 +198,7 @@ def torchrl_reference_models(env, hidden: list[int], scale_lb: float | None = No
     from torchrl.envs import ExplorationType
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-    spec = env.action_spec
-    if not hasattr(spec, "space") or spec.dtype not in (torch.float32, torch.float64):
-        raise ValueError(f"the TorchRL runners need a continuous action space; got {type(spec).__name__}")
-    obs_dim, act_dim = env.observation_spec["observation"].shape[-1], spec.shape[-1]
-    low, high = spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
+    spec, obs_dim, act_dim, low, high = _continuous_action_spec(env)
 
     def mlp(out_features: int, gain: float):
         net = MLP(in_features=obs_dim, out_features=out_features, num_cells=hidden, activation_class=torch.nn.Tanh)
