@@ -14,7 +14,8 @@ best mean final return on that task. Ours against the built-ins:
 per task, the best of pg_ext's algorithms and the best of the frameworks' PPO/A2C at equal
 env steps, and ours at their own budgets, with a verdict only where the 95% CIs do not
 overlap, and rliable's probability of improvement; the same at equal learning seconds (each
-run's steps mapped to seconds at its mean rate). One PNG per task, two panels (return against
+run's steps mapped to seconds at its mean rate). Whether a task's ranking separates at all: the
+leader's interval against random actions' and the last algorithm's. One PNG per task, two panels (return against
 env steps and against learning seconds, log axes), every algorithm's mean curve in its own
 colour (its method) and line style (its framework) with a shaded 95% bootstrap CI of the mean
 across seeds.
@@ -294,6 +295,42 @@ def comparison_table(grouped) -> str:
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | None:
+    """Whether a task's table ranks anything: the leader's 95% CI (final return, IQM) against random
+    actions' and against the last learning algorithm's, of those with 2+ seeds.
+
+    Returns ``{"leader", "random", "last"}`` as (name, (IQM, lo, hi)) and ``"separated"``: the
+    leader's lower bound above both upper bounds; None without a random row or two learning rows."""
+    final = lambda r: r["final_return"]  # noqa: E731
+    learning = [a for a, recs in by_algo.items() if _algorithm(recs) != "random" and len(recs) > 1]
+    floor = [a for a, recs in by_algo.items() if _algorithm(recs) == "random"]
+    if not floor or len(learning) < 2:
+        return None
+    ranked = sorted(learning, key=lambda a: _iqm([final(r) for r in by_algo[a]]))
+    leader, last = ranked[-1], ranked[0]
+    interval = {name: _iqm_or_single([final(r) for r in by_algo[name]]) for name in (leader, last, floor[0])}
+    lo = interval[leader][1]
+    return {"leader": (leader, interval[leader]), "random": (floor[0], interval[floor[0]]),
+            "last": (last, interval[last]),
+            "separated": bool(lo > interval[floor[0]][2] and lo > interval[last][2])}
+
+
+def separation_table(grouped) -> str:
+    """Per task: does the leader's interval clear random's and the last's (:func:`separation`)?"""
+    lines = ["### Does the ranking separate? (final return at each algorithm's own budget, IQM [95% CI]; "
+             "separated: the leader's interval is clear of random actions' and of the last learning "
+             "algorithm's)", "",
+             "| task | leader | random actions | last | separated |", "|---|---|---|---|---|"]
+    fmt = "{} {:.1f} [{:.1f}, {:.1f}]".format
+    for task in sorted(grouped):
+        found = separation(grouped[task])
+        if found is None:
+            continue
+        cells = [fmt(found[k][0], *found[k][1]) for k in ("leader", "random", "last")]
+        lines.append(f"| {task} | {' | '.join(cells)} | {'yes' if found['separated'] else 'no'} |")
+    return "\n".join(lines) if len(lines) > 4 else ""
+
+
 def train_seconds_per_step(record: dict[str, Any]) -> float | None:
     """A run's mean learning time per env step (its ``train_seconds`` over its ``timesteps``), or None."""
     seconds, steps = record.get("train_seconds"), record.get("timesteps")
@@ -306,20 +343,31 @@ def return_at_seconds(record: dict[str, Any], seconds: float) -> float:
     return return_at(record["curve"], int(seconds / train_seconds_per_step(record)))
 
 
-def equal_seconds(by_algo: dict[str, list[dict[str, Any]]]) -> float | None:
-    """The learning seconds at which a task's algorithms are compared: the shortest learning run's."""
-    times = [r["train_seconds"] for recs in by_algo.values() for r in recs
-             if r["algorithm"] != "random" and train_seconds_per_step(r)]
+def equal_seconds(by_algo: dict[str, list[dict[str, Any]]], reference: list[str] = BUILTINS) -> float | None:
+    """The learning seconds at which a task's algorithms are compared: the shortest learning run of the
+    ``reference`` algorithms (the frameworks' own), so the question is "in the time the quickest
+    built-in run took, what does each reach?" (a min over every run would let the cheapest method's
+    seconds-long runs set the time, before anything has learned); None without such a run."""
+    times = [r["train_seconds"] for recs in by_algo.values() if _algorithm(recs) in reference for r in recs
+             if train_seconds_per_step(r)]
     return min(times) if times else None
 
 
 def wall_clock_table(grouped) -> str:
-    """Per task: the best of ours and the best built-in at equal learning seconds (the shortest run's)."""
-    lines = ["### Ours against the built-ins at equal learning time (each run's returns at its mean rate of "
-             "learning seconds per env step, as recorded; evaluation excluded; IQM [95% CI] (seeds))", "",
+    """Per task: the best of ours and the best built-in at equal learning seconds (:func:`equal_seconds`)."""
+    lines = ["### Ours against the built-ins at equal learning time (each task at its shortest built-in run's "
+             "learning seconds; each run's returns at its mean rate of learning seconds per env step, as "
+             "recorded; evaluation excluded; a run that ended sooner is read at its end and marked \"ended by "
+             "N s\": it learned for less time; IQM [95% CI] (seeds))", "",
              "| task | learning s | best built-in | best of ours | verdict | P(ours > built-in) |",
              "|---|---:|---|---|---|---|"]
-    fmt = "{} {:.1f} [{:.1f}, {:.1f}] ({})".format
+
+    def cell(by_algo, best, seconds) -> str:
+        name, seeds, (iqm, lo, hi) = best
+        longest = max(r["train_seconds"] for r in by_algo[name])
+        ended = f"; ended by {longest:,.1f} s" if longest < seconds else ""
+        return f"{name} {iqm:.1f} [{lo:.1f}, {hi:.1f}] ({seeds}{ended})"
+
     for task in sorted(grouped):
         by_algo = {algo: recs for algo, recs in grouped[task].items() if all(map(train_seconds_per_step, recs))}
         seconds = equal_seconds(by_algo)
@@ -331,9 +379,8 @@ def wall_clock_table(grouped) -> str:
         if theirs is None or ours is None:
             continue
         p = _p_text([at_seconds(r) for r in by_algo[ours[0]]], [at_seconds(r) for r in by_algo[theirs[0]]])
-        lines.append(f"| {task} | {seconds:,.1f} | {fmt(theirs[0], *theirs[2], theirs[1])} | "
-                     f"{fmt(ours[0], *ours[2], ours[1])} | {_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | "
-                     f"{p} |")
+        lines.append(f"| {task} | {seconds:,.1f} | {cell(by_algo, theirs, seconds)} | {cell(by_algo, ours, seconds)} | "
+                     f"{_verdict(ours[2], theirs[2], (ours[1], theirs[1]))} | {p} |")
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
@@ -433,7 +480,8 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
-    for table in (aggregate_table(grouped), comparison_table(grouped), wall_clock_table(grouped)):
+    for table in (separation_table(grouped), aggregate_table(grouped), comparison_table(grouped),
+                  wall_clock_table(grouped)):
         if table:
             parts += [table, ""]
     failed = failures(records)
@@ -472,6 +520,12 @@ def _budgets(budgets: list[int]) -> str:
 
 README_START = "<!-- results:start (written by python -m benchmarks.report --readme) -->"
 README_END = "<!-- results:end -->"
+# the README's sections a report can be written into: the full suite's (the default) and the main job's
+README_SECTIONS = {
+    "results": (README_START, README_END),
+    "quick": ("<!-- quick:start (written by python -m benchmarks.report --section quick --readme) -->",
+              "<!-- quick:end -->"),
+}
 
 
 def write_into_readme(readme: Path, report: str, command: str, start: str = README_START,
@@ -493,6 +547,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", type=Path, default=Path("results/quick"))
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--readme", type=Path, help="also write the report into this README's results section")
+    parser.add_argument("--section", choices=sorted(README_SECTIONS), default="results",
+                        help="which of the README's sections --readme writes: the full suite's (results, the "
+                             "default) or the main job's (quick)")
     args = parser.parse_args(argv)
     try:
         report = build_report(args.results, plots=not args.no_plots)
@@ -500,7 +557,10 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--results: {err}")
     print(report)
     if args.readme:
-        write_into_readme(args.readme, report, f"python -m benchmarks.report --results {args.results}")
+        start, end = README_SECTIONS[args.section]
+        section = "" if args.section == "results" else f" --section {args.section}"
+        write_into_readme(args.readme, report, f"python -m benchmarks.report --results {args.results}{section}",
+                          start, end)
 
 
 if __name__ == "__main__":

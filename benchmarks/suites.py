@@ -47,15 +47,28 @@ class Suite:
 
 QUICK = Suite(
     name="quick",
-    algorithms=["random", *BUILTINS, *OURS_SB3, *OURS_TORCHRL],
-    tasks=["classic/Pendulum-v1", "dmc/cartpole-swingup", "mujoco/Swimmer-v5"],
-    seeds=2,
-    # a smoke comparison: budgets far below what any method needs to converge, sized so the
-    # whole suite (96 runs) finishes in under 10 minutes on 2 cores
-    budgets={"classic/Pendulum-v1": 4_000, "*": 5_000},
-    evaluations=1,  # the curve is the start and the end
-    eval_episodes=1,
-    final_episodes=2,
+    # One of each of our methods (SB3 faces: the TorchRL twins run the same core code, parity-tested,
+    # and the full suite has them) and SB3's PPO. SB3's A2C is left to the full suite: at the zoo's
+    # settings it learns neither task within these budgets (its Pendulum entry trains 1M steps) and
+    # is the costliest per step here (a trial with it: IQM -1279 on Pendulum at 40k, below random
+    # actions; 24 on Swimmer at 40k, at 56 s of learning a seed).
+    algorithms=["random", "sb3/PPO", "sb3/LSRS", "sb3/CEM", "sb3/PG-optimal", "sb3/QVAC"],
+    # Two tasks where different families win within minutes: on Pendulum the actor-critics
+    # (PPO, QVAC) swing up within 40k steps and a linear policy cannot; on Swimmer a linear
+    # policy found by CEM leads (as in the full suite) while no gradient method has moved yet.
+    tasks=["classic/Pendulum-v1", "mujoco/Swimmer-v5"],
+    seeds=3,
+    budgets={"classic/Pendulum-v1": 40_000, "mujoco/Swimmer-v5": 20_000},
+    # The search methods' steps are several times cheaper (the full suite gives them 10x), PG's
+    # about twice: the extra steps bring their learning seconds nearer PPO's and QVAC's.
+    algorithm_budgets={"sb3/LSRS": 8, "sb3/CEM": 8, "sb3/PG-optimal": 2},
+    # PPO on Swimmer: 40k (10 of the zoo's 4-env x 1024-step rollouts), so that the equal-time
+    # table, read at the built-in's learning seconds, falls after the search methods' first
+    # evaluations; the equal-steps column reads it at 20k like the others
+    run_budgets={("sb3/PPO", "mujoco/Swimmer-v5"): 40_000},
+    evaluations=4,
+    eval_episodes=2,
+    final_episodes=3,
 )
 
 FULL = Suite(

@@ -93,6 +93,25 @@ def test_ours_against_the_built_ins_compares_at_equal_steps_and_names_the_verdic
     assert "classic/Pendulum-v1" not in rows
 
 
+def test_a_task_separates_only_when_the_leaders_interval_clears_random_and_the_last():
+    from benchmarks.report import separation, separation_table
+
+    floor = [_record("random", s, -1.0 + s, -1.0 + s) for s in range(3)]
+    clear = {"random": floor, "sb3/CEM": [_record("sb3/CEM", s, 0.0, 300.0 + s) for s in range(3)],
+             "sb3/A2C": [_record("sb3/A2C", s, 0.0, 20.0 + 10 * s) for s in range(3)],
+             "sb3/PPO": [_record("sb3/PPO", 0, 0.0, 900.0)]}  # one seed: no interval, not ranked
+    found = separation(clear)
+    assert found["leader"][0] == "sb3/CEM" and found["last"][0] == "sb3/A2C" and found["separated"]
+    assert found["leader"][1] == (301.0, 300.0, 302.0)
+    # a leader whose interval reaches into the last's does not separate
+    overlapping = {**clear, "sb3/A2C": [_record("sb3/A2C", s, 0.0, 250.0 + 30 * s) for s in range(3)]}
+    assert not separation(overlapping)["separated"]
+    assert separation({"sb3/CEM": clear["sb3/CEM"], "sb3/A2C": clear["sb3/A2C"]}) is None  # no floor
+    table = separation_table({"mujoco/Swimmer-v5": clear, "mujoco/Hopper-v5": overlapping})
+    assert "| mujoco/Swimmer-v5 | sb3/CEM 301.0 [300.0, 302.0] | random 0.0 [-1.0, 1.0] | sb3/A2C" in table
+    assert table.count("| yes |") == 1 and table.count("| no |") == 1
+
+
 def test_probability_of_improvement_is_the_share_of_seed_pairs_ours_wins():
     """rliable's P(X > Y): over all (ours, theirs) pairs of seeds, wins plus half the ties."""
     from benchmarks.report import probability_of_improvement
@@ -111,20 +130,26 @@ def _timed(algo, seed, curve, train_seconds, timesteps):
 
 
 def test_at_equal_learning_time_each_run_is_read_at_its_own_rate():
-    """A fast method that is behind at equal steps can be ahead at equal seconds: the slow built-in
-    (100 s for 200k steps) is read at 20 s, i.e. at 40k of its steps; ours (20 s for 2M) at its end."""
+    """A fast method that is behind at equal steps can be ahead at equal seconds. The task is read at
+    the shortest built-in run's seconds (PPO: 100 s for 200k steps); ours (200 s for 2M) at 1M steps
+    there; a run of ours that ended sooner (PG, 5 s) is read at its end, and marked so."""
     from benchmarks.report import equal_seconds, return_at_seconds, wall_clock_table
 
-    slow = [_timed("sb3/PPO", s, [[0, 0.0], [40_000, 10.0 + s], [200_000, 900.0 + s]], 100.0, 200_000)
+    slow = [_timed("sb3/PPO", s, [[0, 0.0], [40_000, 10.0 + s], [200_000, 300.0 + s]], 100.0 + s, 200_000)
             for s in range(3)]
-    fast = [_timed("sb3/LSRS", s, [[0, 0.0], [200_000, 5.0 + s], [2_000_000, 500.0 + s]], 20.0, 2_000_000)
+    fast = [_timed("sb3/LSRS", s, [[0, 0.0], [1_000_000, 500.0 + s], [2_000_000, 800.0 + s]], 200.0, 2_000_000)
             for s in range(3)]
-    assert return_at_seconds(slow[0], 20.0) == 10.0 and return_at_seconds(fast[0], 20.0) == 500.0
-    assert return_at_seconds(fast[0], 2.0) == 5.0  # 200k steps in 2 s
-    assert equal_seconds({"sb3/PPO": slow, "sb3/LSRS": fast}) == 20.0
-    table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/LSRS": fast}})
-    assert ("| mujoco/Hopper-v5 | 20.0 | sb3/PPO 11.0 [10.0, 12.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
+    short = [_timed("sb3/PG-mean", s, [[0, 0.0], [50_000, 50.0 + s]], 5.0, 50_000) for s in range(3)]
+    assert return_at_seconds(slow[0], 20.0) == 10.0 and return_at_seconds(fast[0], 100.0) == 500.0
+    assert return_at_seconds(short[0], 100.0) == 50.0  # past its end: its last evaluation
+    by_algo = {"sb3/PPO": slow, "sb3/LSRS": fast, "sb3/PG-mean": short}
+    assert equal_seconds(by_algo) == 100.0  # the built-ins' shortest run; PG's 5 s do not set it
+    table = wall_clock_table({"mujoco/Hopper-v5": by_algo})
+    assert ("| mujoco/Hopper-v5 | 100.0 | sb3/PPO 301.0 [300.0, 302.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
             "ours ahead | 1.00 [1.00, 1.00] |") in table
+    # ours ended before the built-in's time: read at its end and marked so
+    table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/PG-mean": short}})
+    assert "| sb3/PG-mean 51.0 [50.0, 52.0] (3; ended by 5.0 s) | built-in ahead |" in table
     # records without learning seconds (old ones) leave the table out rather than guess
     untimed = [{**r, "train_seconds": None} for r in slow]
     assert wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": untimed, "sb3/LSRS": fast}}) == ""
@@ -271,7 +296,7 @@ def test_the_main_job_starts_from_the_root_of_a_clone():
     done = subprocess.run([sys.executable, "-m", "benchmarks", "--list"], cwd=root, capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr
-    assert "sb3/LSRS" in done.stdout and "torchrl/QVAC" in done.stdout and "suite quick: 96 runs" in done.stdout
+    assert "sb3/LSRS" in done.stdout and "torchrl/QVAC" in done.stdout and "suite quick: 36 runs" in done.stdout
 
 
 def test_full_suite_budgets_and_run_overrides():
@@ -437,6 +462,24 @@ def test_the_report_leaves_the_readme_alone_without_records(tmp_path, capsys):
         main(["--results", str(tmp_path / "empty"), "--readme", str(readme)])
     assert f"--results: no run records in {tmp_path / 'empty' / 'runs.jsonl'}" in capsys.readouterr().err
     assert readme.read_text() == f"intro\n{README_START}\nthe tables\n{README_END}\n"
+
+
+def test_the_report_writes_the_section_it_is_told_and_leaves_the_other(tmp_path):
+    from benchmarks.report import README_SECTIONS, main
+
+    (full_start, full_end), (quick_start, quick_end) = README_SECTIONS["results"], README_SECTIONS["quick"]
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{full_start}\nfull tables\n{full_end}\n{quick_start}\nold quick\n{quick_end}\n")
+    results = tmp_path / "quick"
+    results.mkdir()
+    records = [{**_record(algo, s, 0.0, value + s), "key": f"{algo}|t|{s}", "task": "classic/Pendulum-v1",
+                "status": "ok", "timesteps": 200_000, "wall_seconds": 1.0}
+               for algo, value in (("random", -1000.0), ("sb3/PPO", -200.0)) for s in range(2)]
+    (results / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    main(["--results", str(results), "--readme", str(readme), "--section", "quick", "--no-plots"])
+    text = readme.read_text()
+    assert f"{full_start}\nfull tables\n{full_end}" in text and "old quick" not in text
+    assert f"--results {results} --section quick`" in text and "| sb3/PPO | 2 |" in text
 
 
 @pytest.mark.parametrize("argv, message", [
