@@ -2,7 +2,8 @@
 
     python -m benchmarks.throughput --task mujoco/HalfCheetah-v5
 
-Prints, from one run (the machine is noisy, so only ratios within a run count):
+Prints, from one run (the machine is noisy, so only ratios within a run count; every rate is
+measured ``--repeats`` times, the rows taken in turn, and its best round shown):
 
 - the limit: gymnasium ``env.step`` with pre-drawn random actions, one thread
   (``gym.make`` of the task, and our ``make_gym_env`` with its float32 cast);
@@ -18,8 +19,10 @@ Prints, from one run (the machine is noisy, so only ratios within a run count):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -80,10 +83,11 @@ def population(head, n_directions: int, seed: int = 0):
     return Population(base, 0.03, seed, candidates)
 
 
-def evaluator_steps_per_second(evaluator, pop, repeats: int) -> float:
-    """Median over repeats of steps/s of one population evaluation (first call warms up)."""
+def evaluator_steps_per_second(evaluator, pop, repeats: int, warm_up: bool = True) -> float:
+    """Median over repeats of steps/s of one population evaluation (with ``warm_up``, an untimed one first)."""
     seeds = np.arange(len(pop.candidates)).reshape(-1, 1)
-    evaluator.evaluate(pop, 1, seeds)
+    if warm_up:
+        evaluator.evaluate(pop, 1, seeds)
     rates = []
     for r in range(repeats):
         start = time.perf_counter()
@@ -164,12 +168,29 @@ def sb3_contrib_ars_steps_per_second(task_id: str, n_envs: int, total_timesteps:
     return rate
 
 
+def interleaved_rates(measures: dict[str, Callable[[], float | None]], rounds: int) -> dict[str, list[float]]:
+    """Each measurement ``rounds`` times, in turn (round 1: all of them; round 2: all again; ...).
+
+    This machine's speed drifts by tens of percent over minutes (a shared host), so a limit
+    measured once at the start and a worker rate measured a minute later can differ by the
+    drift alone; taken in turn, every row sees the same phases, and a ratio of two rows can use
+    their best rounds (``max``: the rate with the least interference) or the rounds' own pairs."""
+    rates: dict[str, list[float]] = {name: [] for name in measures}
+    for _ in range(rounds):
+        for name, measure in measures.items():
+            rate = measure()
+            if rate is not None:
+                rates[name].append(rate)
+    return rates
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="mujoco/HalfCheetah-v5")
     parser.add_argument("--n-envs", type=int, default=8, help="envs per worker (and sb3-contrib ARS's n_envs)")
     parser.add_argument("--directions", type=int, default=8, help="antithetic pairs per population")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="rounds: every rate is measured this many times, "
+                        "the rows in turn, and its best round shown")
     parser.add_argument("--limit-steps", type=int, default=20000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--no-ray", action="store_true")
@@ -184,73 +205,85 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.set_num_threads(1)
     spec = get_task(args.task)
-    rows: list[tuple[str, float | None]] = []
-    limit = limit_steps_per_second(lambda: gym.make(spec.gym_id) if spec.source != "dmc" else make_gym_env(args.task),
-                                   args.limit_steps)
-    rows.append(("limit: gymnasium env.step, pre-drawn actions, 1 thread", limit))
+    make_plain = (lambda: gym.make(spec.gym_id)) if spec.source != "dmc" else (lambda: make_gym_env(args.task))
+    limit_name = "limit: gymnasium env.step, pre-drawn actions, 1 thread"
+    together_name = f"  {args.workers} processes at once, summed"
+    measures: dict[str, Callable[[], float | None]] = {
+        limit_name: lambda: limit_steps_per_second(make_plain, args.limit_steps)}
     if spec.source != "dmc":
-        rows.append(("  the same through make_gym_env (float32 cast)",
-                     limit_steps_per_second(lambda: make_gym_env(args.task), args.limit_steps)))
+        measures["  the same through make_gym_env (float32 cast)"] = (
+            lambda: limit_steps_per_second(lambda: make_gym_env(args.task), args.limit_steps))
     if args.workers > 1:
-        together = parallel_limit(args.task, args.limit_steps, args.workers)
-        rows.append((f"  {args.workers} processes at once, summed", together))
+        measures[together_name] = lambda: parallel_limit(args.task, args.limit_steps, args.workers)
 
     probe = make_gym_env(args.task)
     heads = {"linear": make_linear_head(probe.observation_space, probe.action_space)}
     if not args.no_mlp:
         heads["MLP 2x64"] = mlp_head(probe)
-    one_worker: dict[str, float] = {}
-    for name, head in heads.items():
-        pop = population(head, args.directions)
-        envs = [make_gym_env(args.task) for _ in range(args.n_envs)]
-        rate = evaluator_steps_per_second(InProcessEvaluator(envs, head, args.task), pop, args.repeats)
-        one_worker[name] = rate
-        rows.append((f"LSRS evaluation, {name}, 1 worker x {args.n_envs} envs", rate))
-        with ProcessPoolEvaluator(args.task, head, n_workers=1, envs_per_worker=args.n_envs) as pool:
-            # a worker process steps its own envs under gymnasium's bookkeeping wrappers (stepping_view)
-            rows.append((f"LSRS evaluation, {name}, 1 worker process x {args.n_envs} envs",
-                         evaluator_steps_per_second(pool, pop, args.repeats)))
-        if args.workers > 1:
-            with ProcessPoolEvaluator(args.task, head, n_workers=args.workers, envs_per_worker=args.n_envs) as pool:
-                rows.append((f"LSRS evaluation, {name}, {args.workers} worker processes x {args.n_envs} envs",
-                             evaluator_steps_per_second(pool, pop, args.repeats)))
-        if not args.no_ray and name == "linear":
-            try:
-                from pg_ext.core.ray_backend import RayEvaluator
+    with contextlib.ExitStack() as pools:
+        for name, head in heads.items():
+            pop = population(head, args.directions)
+            envs = [make_gym_env(args.task) for _ in range(args.n_envs)]
+            evaluators = {f"LSRS evaluation, {name}, 1 worker x {args.n_envs} envs": InProcessEvaluator(envs, head, args.task),
+                          # a worker process steps its own envs under gymnasium's bookkeeping wrappers (stepping_view)
+                          f"LSRS evaluation, {name}, 1 worker process x {args.n_envs} envs": pools.enter_context(
+                              ProcessPoolEvaluator(args.task, head, n_workers=1, envs_per_worker=args.n_envs))}
+            if args.workers > 1:
+                evaluators[f"LSRS evaluation, {name}, {args.workers} worker processes x {args.n_envs} envs"] = (
+                    pools.enter_context(ProcessPoolEvaluator(args.task, head, n_workers=args.workers,
+                                                             envs_per_worker=args.n_envs)))
+            if not args.no_ray and name == "linear":
+                try:
+                    from pg_ext.core.ray_backend import RayEvaluator
 
-                with RayEvaluator(args.task, head, n_workers=args.workers, envs_per_worker=args.n_envs,
-                                  ray_init_kwargs={"num_cpus": args.workers}) as ray_pool:
-                    rows.append((f"LSRS evaluation, {name}, Ray, {args.workers} actors x {args.n_envs} envs",
-                                 evaluator_steps_per_second(ray_pool, pop, args.repeats)))
-            except ImportError:
-                rows.append(("LSRS evaluation on Ray (not installed: pip install 'pg-ext[ray]')", None))
+                    evaluators[f"LSRS evaluation, {name}, Ray, {args.workers} actors x {args.n_envs} envs"] = (
+                        pools.enter_context(RayEvaluator(args.task, head, n_workers=args.workers,
+                                                         envs_per_worker=args.n_envs,
+                                                         ray_init_kwargs={"num_cpus": args.workers})))
+                except ImportError:
+                    measures["LSRS evaluation on Ray (not installed: pip install 'pg-ext[ray]')"] = lambda: None
+            for row, evaluator in evaluators.items():
+                evaluator_steps_per_second(evaluator, pop, 1)  # its first, untimed, round: workers warm up
+                measures[row] = lambda evaluator=evaluator, pop=pop: evaluator_steps_per_second(evaluator, pop, 1,
+                                                                                               warm_up=False)
+        rates = interleaved_rates(measures, args.repeats)
 
     breakdown = step_time_breakdown(args.task, heads["linear"], population(heads["linear"], args.directions),
                                     args.n_envs)
     budget = 2 * args.directions * spec.horizon * 3
-    rows.append((f"sb3-contrib ARS learn, LinearPolicy, {args.n_envs} envs",
-                 sb3_contrib_ars_steps_per_second(args.task, args.n_envs, budget)))
-    rows.append(("sb3-contrib ARS learn, LinearPolicy, 1 env", sb3_contrib_ars_steps_per_second(args.task, 1, budget)))
+    ars_name = f"sb3-contrib ARS learn, LinearPolicy, {args.n_envs} envs"
+    for n_envs, row in ((args.n_envs, ars_name), (1, "sb3-contrib ARS learn, LinearPolicy, 1 env")):
+        rate = sb3_contrib_ars_steps_per_second(args.task, n_envs, budget)
+        rates[row] = [] if rate is None else [rate]
 
-    print(f"\nThroughput on {args.task} ({os.cpu_count()} cores; env steps per second, one run)\n")
-    print("| what | steps/s | / limit |\n|---|---:|---:|")
-    for name, rate in rows:
+    best = {name: max(values) if values else None for name, values in rates.items()}
+    limit = best[limit_name]
+    print(f"\nThroughput on {args.task} ({os.cpu_count()} cores; env steps per second, the best of "
+          f"{args.repeats} rounds taken in turn; sb3-contrib ARS once)\n")
+    print("| what | steps/s | / limit | spread of the rounds |\n|---|---:|---:|---:|")
+    for name, rate in best.items():
         shown = "n/a" if rate is None else f"{rate:,.0f}"
         ratio = "" if rate is None else f"{rate / limit:.2f}"
-        print(f"| {name} | {shown} | {ratio} |")
+        values = rates[name]
+        spread = f"{min(values) / max(values):.2f}-1.00" if len(values) > 1 else ""
+        print(f"| {name} | {shown} | {ratio} | {spread} |")
     print(f"\nWhere one worker's time goes (linear, {args.n_envs} envs; microseconds per env step):\n")
     print("| part | us/step |\n|---|---:|")
     for name, us in breakdown.items():
         print(f"| {name} | {us:.1f} |")
-    ars = dict(rows).get(f"sb3-contrib ARS learn, LinearPolicy, {args.n_envs} envs")
-    if ars:
-        print(f"\nLSRS linear, 1 worker / sb3-contrib ARS ({args.n_envs} envs): {one_worker['linear'] / ars:.2f}")
-    multi = dict(rows).get(f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs")
-    if multi:
-        print(f"LSRS linear, {args.workers} workers / 1 worker: {multi / one_worker['linear']:.2f}")
-        # issue #24's figure: the workers against as many cores each stepping the simulator alone
-        print(f"LSRS linear, {args.workers} workers / ({args.workers} x limit): {multi / (args.workers * limit):.2f}; "
-              f"/ ({args.workers} processes stepping at once): {multi / together:.2f}")
+    one_worker = best[f"LSRS evaluation, linear, 1 worker x {args.n_envs} envs"]
+    if best.get(ars_name):
+        print(f"\nLSRS linear, 1 worker / sb3-contrib ARS ({args.n_envs} envs): {one_worker / best[ars_name]:.2f}")
+    multi_name = f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs"
+    if best.get(multi_name):
+        multi = best[multi_name]
+        print(f"LSRS linear, {args.workers} workers / 1 worker: {multi / one_worker:.2f}")
+        # issue #24's figure: the workers against as many cores each stepping the simulator alone,
+        # best round against best round, and the median of the rounds' own ratios (taken minutes apart)
+        per_round = [m / (args.workers * lim) for m, lim in zip(rates[multi_name], rates[limit_name])]
+        print(f"LSRS linear, {args.workers} workers / ({args.workers} x limit): {multi / (args.workers * limit):.2f} "
+              f"(best rounds; per round, median {np.median(per_round):.2f}); "
+              f"/ ({args.workers} processes stepping at once): {multi / best[together_name]:.2f}")
 
 
 if __name__ == "__main__":
