@@ -96,12 +96,13 @@ def parse_args(argv=None):
 def estimated_seconds(spec, records: list[dict]) -> float | None:
     """A guess at a run's wall time from finished records: the mean of the same (algorithm,
     task, budget), else the algorithm's mean seconds per budgeted env step times the budget,
-    else None. A record's time is its training plus its evaluations (``wall_seconds`` counts
-    training only). Records made under load make it an over-estimate for an idle machine."""
+    else None. A record's ``wall_seconds`` is the whole run, training and evaluations (its
+    ``train_seconds`` and ``eval_seconds`` are the parts). Records made under load make it an
+    over-estimate for an idle machine."""
     ok = [r for r in records if r.get("status") == "ok" and r.get("wall_seconds") and r.get("budget")]
 
     def seconds(r: dict) -> float:
-        return r["wall_seconds"] + r.get("eval_seconds", 0.0)
+        return r["wall_seconds"]
 
     same = [seconds(r) for r in ok
             if (r["algorithm"], r["task"], r["budget"]) == (spec.algorithm, spec.task, spec.budget)]

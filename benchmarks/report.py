@@ -297,37 +297,43 @@ def comparison_table(grouped) -> str:
 
 def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | None:
     """Whether a task's table ranks anything: the leader's 95% CI (final return, IQM) against random
-    actions' and against the last learning algorithm's, of those with 2+ seeds.
+    actions' (every random row pooled) and the last learning row's, of those with 2+ seeds; and,
+    for the reader, against the runner-up's.
 
-    Returns ``{"leader", "random", "last"}`` as (name, (IQM, lo, hi)) and ``"separated"``: the
-    leader's lower bound above both upper bounds; None without a random row or two learning rows."""
+    Returns ``{"leader", "runner-up", "last", "random"}`` as (name, (IQM, lo, hi)), ``"separated"``
+    (the leader's lower bound above random's and the last's upper bounds) and ``"clear of the
+    runner-up"``; None without random rows or two learning rows."""
     final = lambda r: r["final_return"]  # noqa: E731
     learning = [a for a, recs in by_algo.items() if _algorithm(recs) != "random" and len(recs) > 1]
-    floor = [a for a, recs in by_algo.items() if _algorithm(recs) == "random"]
+    floor = [final(r) for recs in by_algo.values() if _algorithm(recs) == "random" for r in recs]
     if not floor or len(learning) < 2:
         return None
     ranked = sorted(learning, key=lambda a: _iqm([final(r) for r in by_algo[a]]))
-    leader, last = ranked[-1], ranked[0]
-    interval = {name: _iqm_or_single([final(r) for r in by_algo[name]]) for name in (leader, last, floor[0])}
-    lo = interval[leader][1]
-    return {"leader": (leader, interval[leader]), "random": (floor[0], interval[floor[0]]),
-            "last": (last, interval[last]),
-            "separated": bool(lo > interval[floor[0]][2] and lo > interval[last][2])}
+    found = {role: (name, _iqm_or_single([final(r) for r in by_algo[name]]))
+             for role, name in (("leader", ranked[-1]), ("runner-up", ranked[-2]), ("last", ranked[0]))}
+    found["random"] = ("random", _iqm_or_single(floor))
+    lo = found["leader"][1][1]
+    found["separated"] = bool(lo > found["random"][1][2] and lo > found["last"][1][2])
+    found["clear of the runner-up"] = bool(lo > found["runner-up"][1][2])
+    return found
 
 
 def separation_table(grouped) -> str:
     """Per task: does the leader's interval clear random's and the last's (:func:`separation`)?"""
     lines = ["### Does the ranking separate? (final return at each algorithm's own budget, IQM [95% CI]; "
              "separated: the leader's interval is clear of random actions' and of the last learning "
-             "algorithm's)", "",
-             "| task | leader | random actions | last | separated |", "|---|---|---|---|---|"]
+             "algorithm's; the runner-up's beside it, for how far the top of the ranking is settled)", "",
+             "| task | leader | random actions | last | separated | runner-up | leader clear of it |",
+             "|---|---|---|---|---|---|---|"]
     fmt = "{} {:.1f} [{:.1f}, {:.1f}]".format
+    yes = {True: "yes", False: "no"}.get
     for task in sorted(grouped):
         found = separation(grouped[task])
         if found is None:
             continue
         cells = [fmt(found[k][0], *found[k][1]) for k in ("leader", "random", "last")]
-        lines.append(f"| {task} | {' | '.join(cells)} | {'yes' if found['separated'] else 'no'} |")
+        lines.append(f"| {task} | {' | '.join(cells)} | {yes(found['separated'])} | "
+                     f"{fmt(found['runner-up'][0], *found['runner-up'][1])} | {yes(found['clear of the runner-up'])} |")
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
@@ -347,7 +353,8 @@ def equal_seconds(by_algo: dict[str, list[dict[str, Any]]], reference: list[str]
     """The learning seconds at which a task's algorithms are compared: the shortest learning run of the
     ``reference`` algorithms (the frameworks' own), so the question is "in the time the quickest
     built-in run took, what does each reach?" (a min over every run would let the cheapest method's
-    seconds-long runs set the time, before anything has learned); None without such a run."""
+    seconds-long runs set the time, before anything has learned); None without such a run. A
+    folder holding a built-in at a second, smaller budget lets that row set the time."""
     times = [r["train_seconds"] for recs in by_algo.values() if _algorithm(recs) in reference for r in recs
              if train_seconds_per_step(r)]
     return min(times) if times else None
@@ -357,15 +364,18 @@ def wall_clock_table(grouped) -> str:
     """Per task: the best of ours and the best built-in at equal learning seconds (:func:`equal_seconds`)."""
     lines = ["### Ours against the built-ins at equal learning time (each task at its shortest built-in run's "
              "learning seconds; each run's returns at its mean rate of learning seconds per env step, as "
-             "recorded; evaluation excluded; a run that ended sooner is read at its end and marked \"ended by "
-             "N s\": it learned for less time; IQM [95% CI] (seeds))", "",
+             "recorded; evaluation excluded; runs that ended sooner are read at their end and marked \"(k of n) "
+             "ended by N s\": they learned for less time; IQM [95% CI] (seeds))", "",
              "| task | learning s | best built-in | best of ours | verdict | P(ours > built-in) |",
              "|---|---:|---|---|---|---|"]
 
     def cell(by_algo, best, seconds) -> str:
         name, seeds, (iqm, lo, hi) = best
-        longest = max(r["train_seconds"] for r in by_algo[name])
-        ended = f"; ended by {longest:,.1f} s" if longest < seconds else ""
+        sooner = [r["train_seconds"] for r in by_algo[name] if r["train_seconds"] < seconds]
+        ended = ""
+        if sooner:
+            which = "" if len(sooner) == len(by_algo[name]) else f"{len(sooner)} of {len(by_algo[name])} "
+            ended = f"; {which}ended by {max(sooner):,.1f} s"
         return f"{name} {iqm:.1f} [{lo:.1f}, {hi:.1f}] ({seeds}{ended})"
 
     for task in sorted(grouped):

@@ -38,8 +38,12 @@ class Suite:
         for task in self.tasks:
             for algorithm in self.algorithms:
                 budget = self.budget(algorithm, task)
-                schedule = EvalSchedule(every=max(1, budget // self.evaluations), episodes=self.eval_episodes,
-                                        final_episodes=self.final_episodes)
+                # ``evaluations`` points along the budget, but at least one at the task's base budget,
+                # where the report compares algorithms at equal steps (a run with 8x the steps and 4
+                # evaluations would otherwise be read there at its untrained start)
+                base = self.budgets.get(task, self.budgets.get("*"))
+                every = max(1, min(budget // self.evaluations, base))
+                schedule = EvalSchedule(every=every, episodes=self.eval_episodes, final_episodes=self.final_episodes)
                 for seed in range(self.seeds):
                     out.append(RunSpec(algorithm, task, seed, budget, schedule))
         return out
@@ -55,12 +59,13 @@ QUICK = Suite(
     algorithms=["random", "sb3/PPO", "sb3/LSRS", "sb3/CEM", "sb3/PG-optimal", "sb3/QVAC"],
     # Two tasks where different families win within minutes: on Pendulum the actor-critics
     # (PPO, QVAC) swing up within 40k steps and a linear policy cannot; on Swimmer a linear
-    # policy found by CEM leads (as in the full suite) while no gradient method has moved yet.
+    # policy found by CEM leads (as in the full suite) while the gradient methods sit on Swimmer's
+    # 20-50 plateau, where all but PPO (at the zoo's settings) still are at 200k in the full suite.
     tasks=["classic/Pendulum-v1", "mujoco/Swimmer-v5"],
     seeds=3,
     budgets={"classic/Pendulum-v1": 40_000, "mujoco/Swimmer-v5": 20_000},
     # The search methods' steps are several times cheaper (the full suite gives them 10x), PG's
-    # about twice: the extra steps bring their learning seconds nearer PPO's and QVAC's.
+    # 2-5x cheaper than PPO's and QVAC's: the extra steps bring their learning seconds nearer.
     algorithm_budgets={"sb3/LSRS": 8, "sb3/CEM": 8, "sb3/PG-optimal": 2},
     # PPO on Swimmer: 40k (10 of the zoo's 4-env x 1024-step rollouts), so that the equal-time
     # table, read at the built-in's learning seconds, falls after the search methods' first

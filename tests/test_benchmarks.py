@@ -98,18 +98,24 @@ def test_a_task_separates_only_when_the_leaders_interval_clears_random_and_the_l
 
     floor = [_record("random", s, -1.0 + s, -1.0 + s) for s in range(3)]
     clear = {"random": floor, "sb3/CEM": [_record("sb3/CEM", s, 0.0, 300.0 + s) for s in range(3)],
+             "sb3/QVAC": [_record("sb3/QVAC", s, 0.0, 280.0 + 20 * s) for s in range(3)],
              "sb3/A2C": [_record("sb3/A2C", s, 0.0, 20.0 + 10 * s) for s in range(3)],
              "sb3/PPO": [_record("sb3/PPO", 0, 0.0, 900.0)]}  # one seed: no interval, not ranked
     found = separation(clear)
     assert found["leader"][0] == "sb3/CEM" and found["last"][0] == "sb3/A2C" and found["separated"]
     assert found["leader"][1] == (301.0, 300.0, 302.0)
+    assert found["runner-up"][0] == "sb3/QVAC" and not found["clear of the runner-up"]  # 300 < QVAC's 320
     # a leader whose interval reaches into the last's does not separate
     overlapping = {**clear, "sb3/A2C": [_record("sb3/A2C", s, 0.0, 250.0 + 30 * s) for s in range(3)]}
     assert not separation(overlapping)["separated"]
     assert separation({"sb3/CEM": clear["sb3/CEM"], "sb3/A2C": clear["sb3/A2C"]}) is None  # no floor
+    assert separation({"random": floor, "sb3/CEM": clear["sb3/CEM"]}) is None  # nothing to rank it against
+    # random rows at several budgets (a reused folder) are pooled into one floor
+    pooled = {**clear, "random (budget 5)": [_record("random", s, 0.0, 299.5 + s, 5) for s in range(3)]}
+    assert separation(pooled)["random"][1][2] > 299.0 and not separation(pooled)["separated"]
     table = separation_table({"mujoco/Swimmer-v5": clear, "mujoco/Hopper-v5": overlapping})
     assert "| mujoco/Swimmer-v5 | sb3/CEM 301.0 [300.0, 302.0] | random 0.0 [-1.0, 1.0] | sb3/A2C" in table
-    assert table.count("| yes |") == 1 and table.count("| no |") == 1
+    assert table.count("| yes | sb3/QVAC") == 1 and table.count("| no | sb3/QVAC") == 1
 
 
 def test_probability_of_improvement_is_the_share_of_seed_pairs_ours_wins():
@@ -147,9 +153,12 @@ def test_at_equal_learning_time_each_run_is_read_at_its_own_rate():
     table = wall_clock_table({"mujoco/Hopper-v5": by_algo})
     assert ("| mujoco/Hopper-v5 | 100.0 | sb3/PPO 301.0 [300.0, 302.0] (3) | sb3/LSRS 501.0 [500.0, 502.0] (3) | "
             "ours ahead | 1.00 [1.00, 1.00] |") in table
-    # ours ended before the built-in's time: read at its end and marked so
+    # ours ended before the built-in's time: read at its end and marked so; some of its seeds: counted
     table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/PG-mean": short}})
     assert "| sb3/PG-mean 51.0 [50.0, 52.0] (3; ended by 5.0 s) | built-in ahead |" in table
+    partly = [short[0], *({**r, "train_seconds": 500.0} for r in short[1:])]
+    table = wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": slow, "sb3/PG-mean": partly}})
+    assert "(3; 1 of 3 ended by 5.0 s)" in table
     # records without learning seconds (old ones) leave the table out rather than guess
     untimed = [{**r, "train_seconds": None} for r in slow]
     assert wall_clock_table({"mujoco/Hopper-v5": {"sb3/PPO": untimed, "sb3/LSRS": fast}}) == ""
@@ -310,6 +319,19 @@ def test_full_suite_budgets_and_run_overrides():
     assert "sb3/LSRS|mujoco/HalfCheetah-v5|0|3000000" in keys  # the committed records are reused
 
 
+def test_every_run_is_evaluated_at_or_before_its_tasks_base_budget():
+    """The equal-steps column reads each run at the task's base budget: a run with more steps has an
+    evaluation there (not only its untrained start), and the quick suite keeps its runs count."""
+    from benchmarks.suites import FULL, QUICK
+
+    for suite in (QUICK, FULL):
+        for spec in suite.specs():
+            base = suite.budgets.get(spec.task, suite.budgets.get("*"))
+            assert spec.schedule.every <= min(base, spec.budget), spec.key
+    assert len(QUICK.specs()) == 36 and QUICK.budget("sb3/CEM", "mujoco/Swimmer-v5") == 160_000
+    assert {s.schedule.every for s in QUICK.specs() if s.algorithm == "sb3/CEM"} == {40_000, 20_000}
+
+
 def test_numpy_ars_reference_matches_its_statistics_conventions():
     """The standalone ARS V2-t: RunningStat follows the authors' filter (sample variance,
     |mean| at n = 1), merging equals pushing, and a short run counts every training step."""
@@ -365,7 +387,8 @@ def test_dry_run_estimates_hours_from_finished_records():
     same = dict(rec, task="mujoco/Hopper-v5", budget=200_000, wall_seconds=30.0)
     assert estimated_seconds(spec, [rec, same, dict(same, wall_seconds=50.0)]) == pytest.approx(40.0)
     assert estimated_seconds(spec, [dict(rec, algorithm="sb3/PPO")]) is None
-    assert estimated_seconds(spec, [dict(same, eval_seconds=10.0)]) == pytest.approx(40.0)  # training + evaluations
+    # wall_seconds is the whole run: its evaluations are in it, not added again
+    assert estimated_seconds(spec, [dict(same, train_seconds=20.0, eval_seconds=10.0)]) == pytest.approx(30.0)
 
 
 def test_qvac_advantage_diagnostic_uses_gymnasiums_pendulum_and_exact_q(monkeypatch):

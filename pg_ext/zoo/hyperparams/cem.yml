@@ -21,7 +21,7 @@ default: &default
   extra_noise_decay: 0.00001
   normalize_observations: true
 
-# Pendulum is only in the quick (smoke) suite: the budget is the full suite's rule
+# Pendulum is only in the quick suite: the budget is the full suite's rule
 Pendulum-v1: *default
 
 # not in the benchmark: the budget is LSRS's (rl-zoo's ars.yml CartPole-v1, 5e4), not tuned for CEM

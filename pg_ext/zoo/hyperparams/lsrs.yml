@@ -22,7 +22,7 @@ default: &default
   noise_std: 0.03
   normalize_observations: true
 
-# the benchmark's Pendulum settings; Pendulum is only in the quick (smoke) suite, so the
+# the benchmark's Pendulum settings; Pendulum is only in the quick suite, so the
 # budget is the full suite's rule for the search classes (rl-zoo's ARS entry also runs 2e6)
 Pendulum-v1:
   <<: *default

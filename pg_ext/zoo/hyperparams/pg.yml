@@ -17,7 +17,7 @@ default: &default
   n_timesteps: 200000
   normalize: true
 
-# Pendulum is only in the quick (smoke) suite: the budget is the full suite's
+# Pendulum is only in the quick suite: the budget is the full suite's
 Pendulum-v1: *default
 
 # the settings and budget of tests/test_sb3_pg_qvac.py::test_pg_solves_cartpole (mean return
