@@ -635,3 +635,16 @@ def test_torchrl_ppo_and_a2c_run_as_torchrls_own_mujoco_examples():
     assert lrs == pytest.approx([2.25e-4, 1.5e-4, 0.75e-4, 0.0])
     a2c = _torchrl_setup("torchrl/A2C", "mujoco/Hopper-v5", 0)[0]
     assert (a2c["frames_per_batch"], a2c["learning_rate"], a2c["observation_norm"]["decay"]) == (64, 3e-4, 0.9999)
+
+
+def test_throughput_rounds_take_every_measurement_in_turn():
+    """benchmarks.throughput measures its rows in rounds (row 1, row 2, ..., then again), so a drift in
+    the machine's speed reaches every row alike; a row with nothing to measure (None) stays empty."""
+    from benchmarks.throughput import interleaved_rates
+
+    order = []
+    measures = {"limit": lambda: order.append("limit") or 10.0 + len(order),
+                "workers": lambda: order.append("workers") or 20.0 + len(order), "ray": lambda: None}
+    rates = interleaved_rates(measures, rounds=3)
+    assert order == ["limit", "workers"] * 3
+    assert rates == {"limit": [11.0, 13.0, 15.0], "workers": [22.0, 24.0, 26.0], "ray": []}
