@@ -263,7 +263,8 @@ def test_the_trainer_trains_on_an_env_whose_episodes_end_early():
 
 
 def _suite_tasks() -> list[str]:
-    return sorted({task for suite in SUITES.values() if "torchrl/PG" in suite.algorithms for task in suite.tasks})
+    """Every suite's tasks: torchrl/PG runs on any of them with --algos (the quick suite has no torchrl/PG)."""
+    return sorted({task for suite in SUITES.values() for task in suite.tasks})
 
 
 @pytest.mark.parametrize("task", _suite_tasks())
