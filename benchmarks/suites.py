@@ -30,8 +30,11 @@ class Suite:
     def budget(self, algorithm: str, task: str) -> int:
         if (algorithm, task) in self.run_budgets:
             return int(self.run_budgets[(algorithm, task)])
-        base = self.budgets.get(task, self.budgets.get("*"))
-        return int(base * self.algorithm_budgets.get(algorithm, 1))
+        return int(self.base_budget(task) * self.algorithm_budgets.get(algorithm, 1))
+
+    def base_budget(self, task: str) -> int:
+        """The task's env steps before any algorithm's multiple: where the report compares at equal steps."""
+        return int(self.budgets.get(task, self.budgets.get("*")))
 
     def specs(self) -> list[RunSpec]:
         out = []
@@ -41,8 +44,7 @@ class Suite:
                 # ``evaluations`` points along the budget, but at least one at the task's base budget,
                 # where the report compares algorithms at equal steps (a run with 8x the steps and 4
                 # evaluations would otherwise be read there at its untrained start)
-                base = self.budgets.get(task, self.budgets.get("*"))
-                every = max(1, min(budget // self.evaluations, base))
+                every = max(1, min(budget // self.evaluations, self.base_budget(task)))
                 schedule = EvalSchedule(every=every, episodes=self.eval_episodes, final_episodes=self.final_episodes)
                 for seed in range(self.seeds):
                     out.append(RunSpec(algorithm, task, seed, budget, schedule))
@@ -68,8 +70,8 @@ QUICK = Suite(
     # 2-5x cheaper than PPO's and QVAC's: the extra steps bring their learning seconds nearer.
     algorithm_budgets={"sb3/LSRS": 8, "sb3/CEM": 8, "sb3/PG-optimal": 2},
     # PPO on Swimmer: 40k (10 of the zoo's 4-env x 1024-step rollouts), so that the equal-time
-    # table, read at the built-in's learning seconds, falls after the search methods' first
-    # evaluations; the equal-steps column reads it at 20k like the others
+    # table, read at the built-in's learning seconds, gets about as many seconds as the search
+    # methods take; the equal-steps column reads it at 20k like the others
     run_budgets={("sb3/PPO", "mujoco/Swimmer-v5"): 40_000},
     evaluations=4,
     eval_episodes=2,

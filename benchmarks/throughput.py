@@ -26,6 +26,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .__main__ import _positive_int
+
 
 def seconds_per_step(env, actions, seed: int = 0) -> float:
     """Wall seconds per ``env.step`` over ``actions`` (given, so nothing but stepping is timed), resetting at episode ends."""
@@ -189,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--task", default="mujoco/HalfCheetah-v5")
     parser.add_argument("--n-envs", type=int, default=8, help="envs per worker (and sb3-contrib ARS's n_envs)")
     parser.add_argument("--directions", type=int, default=8, help="antithetic pairs per population")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds: every rate is measured this many times, "
+    parser.add_argument("--repeats", type=_positive_int, default=3, help="rounds: every rate is measured this many times, "
                         "the rows in turn, and its best round shown")
     parser.add_argument("--limit-steps", type=int, default=20000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
