@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .config import hyperparameters, resolve_policy_kwargs
+from .config import hyperparameters, resolve_policy_kwargs, split_variant
 from .zoo_settings import with_schedules
 
 
@@ -64,7 +64,7 @@ _SB3_CLASSES = {
 
 
 def _sb3_class(algorithm: str):
-    module, name, fixed = _SB3_CLASSES[algorithm]
+    module, name, fixed = _SB3_CLASSES[split_variant(algorithm)[0]]
     try:
         return getattr(importlib.import_module(module), name), fixed
     except (ImportError, AttributeError) as err:
@@ -436,7 +436,7 @@ def run_torchrl_search(algorithm: str, task_id: str, seed: int, budget: int, sch
     n_envs = int(hp.pop("n_envs", 8))
     env = make_batched_env(task_id, n_envs, seed=seed)
     policy = _linear_policy_module(env)
-    cls = LSRS if algorithm == "torchrl/LSRS" else CEM
+    cls = LSRS if split_variant(algorithm)[0] == "torchrl/LSRS" else CEM
     search = cls(policy, env, seed=seed, zero_policy=True, progress_bar=False, task=task_id, **hp)
     evaluation = BatchedEvaluation(task_id, seed + 10_000)
     curve: list[tuple[int, float]] = []
@@ -479,7 +479,7 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
     env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
     actor, critic = _torchrl_actor_critic(env, hidden)
     common = dict(total_frames=budget, progress_bar=False, seed=seed, enable_logging=False)
-    if algorithm == "torchrl/PG":
+    if split_variant(algorithm)[0] == "torchrl/PG":
         trainer = PGTrainer.from_env(env, actor=actor, critic=None, **common, **hp)
     else:
         obs_dim = env.observation_spec["observation"].shape[-1]
@@ -529,11 +529,60 @@ RUNNERS: dict[str, Callable[..., RunOutcome]] = {
 }
 
 
+# what sb3_setup reads from a hyperparameter file, beside the class's own keywords
+_SB3_SETUP_KEYS = ("n_envs", "normalize", "normalize_gamma", "policy")
+
+
+def _settings_known(algorithm: str) -> set[str]:
+    """The settings an ablation of ``algorithm`` may change: an SB3 row's class keywords (its own and
+    SB3's) and sb3_setup's keys; any row's keys that its hyperparameter file names somewhere."""
+    from .config import _load
+
+    base = split_variant(algorithm)[0]
+    known: set[str] = set()
+    try:
+        _, data = _load(base)
+        for block in [data.get("default") or {}, *(data.get("tasks") or {}).values()]:
+            known.update(block)
+    except ValueError:
+        pass
+    if base in _SB3_CLASSES:
+        import inspect
+
+        from pg_ext.sb3._env import SB3_ARGUMENT_DEFAULTS
+        from pg_ext.sb3._population_glue import SEARCH_ARGUMENT_DEFAULTS
+
+        cls, _ = _sb3_class(base)
+        known.update(name for name, parameter in inspect.signature(cls.__init__).parameters.items()
+                     if parameter.kind is not parameter.VAR_KEYWORD and name not in ("self", "policy", "env"))
+        known.update(SB3_ARGUMENT_DEFAULTS, SEARCH_ARGUMENT_DEFAULTS, _SB3_SETUP_KEYS)
+    return known
+
+
+def check_variant(algorithm: str) -> None:
+    """Refuse an ablation that names a setting its algorithm does not have (a typo would otherwise fail
+    every run in its worker, or, for a TorchRL row, be silently ignored)."""
+    import difflib
+
+    _, changed = split_variant(algorithm)
+    if not changed:
+        return
+    known = _settings_known(algorithm)
+    for name in changed:
+        if name not in known:
+            close = difflib.get_close_matches(name, sorted(known), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"{algorithm!r}: {split_variant(algorithm)[0]} has no setting {name!r}{hint}")
+
+
 def known_algorithms() -> list[str]:
     return list(RUNNERS)
 
 
 def get_runner(algorithm: str) -> Callable[..., RunOutcome]:
-    if algorithm not in RUNNERS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(known_algorithms())}")
-    return RUNNERS[algorithm]
+    """The runner of ``algorithm``, or of an ablation's base algorithm (``sb3/QVAC[critic_target=lambda]``)."""
+    base = split_variant(algorithm)[0]
+    if base not in RUNNERS:
+        raise ValueError(f"unknown algorithm {base!r}; known: {', '.join(known_algorithms())}")
+    check_variant(algorithm)
+    return RUNNERS[base]

@@ -5,6 +5,10 @@ merges them (a file with ``zoo: <algorithm>`` reads the task's settings from the
 installed rl-baselines3-zoo instead, :mod:`benchmarks.zoo_settings`; :func:`settings_source`
 says which); strings like ``"relu"`` in ``policy_kwargs.activation_fn`` become torch
 modules here, so the YAML stays plain data.
+
+An ablation is an algorithm id with settings in brackets, ``sb3/QVAC[critic_target=lambda]``
+(:func:`split_variant`): the base algorithm's file, then those settings over it on every
+task. Its runs are rows of their own in the records and the report.
 """
 
 from __future__ import annotations
@@ -20,9 +24,66 @@ HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 _ACTIVATIONS = {"relu": "ReLU", "tanh": "Tanh", "elu": "ELU", "leaky_relu": "LeakyReLU", "silu": "SiLU"}
 
 
+def _split_entries(inner: str) -> list[str]:
+    """``a=1,b=[2, 3]`` -> ``["a=1", "b=[2, 3]"]``: commas inside brackets or braces belong to a value."""
+    entries, depth, start = [], 0, 0
+    for i, char in enumerate(inner):
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
+        if char == "," and depth == 0:
+            entries.append(inner[start:i])
+            start = i + 1
+    entries.append(inner[start:])
+    return [entry.strip() for entry in entries]
+
+
+def _setting_value(text: str) -> Any:
+    """A setting's value as YAML reads it, with ``3e-4`` a number (YAML 1.1 wants ``3.0e-4``)."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def split_variant(algorithm: str) -> tuple[str, dict[str, Any]]:
+    """An ablation's id -> (its base algorithm, the settings it changes):
+    ``sb3/QVAC[critic_target=lambda,gae_lambda=0.9]`` -> ``("sb3/QVAC", {"critic_target": "lambda",
+    "gae_lambda": 0.9})``; a plain id -> (itself, {}). Values are YAML (numbers, true/false, lists)."""
+    if "[" not in algorithm and "]" not in algorithm:
+        return algorithm, {}
+    base, bracket, rest = algorithm.partition("[")
+    if not base or not bracket or not rest.endswith("]"):
+        raise ValueError(f"{algorithm!r}: an ablation is written <algorithm>[<setting>=<value>,...]")
+    settings: dict[str, Any] = {}
+    for entry in _split_entries(rest[:-1]):
+        name, equals, text = entry.partition("=")
+        name = name.strip()
+        if not equals or not name.isidentifier() or not text.strip():
+            raise ValueError(f"{algorithm!r}: {entry!r} is not <setting>=<value>")
+        if name in settings:
+            raise ValueError(f"{algorithm!r}: {name} is set twice")
+        try:
+            settings[name] = _setting_value(text)
+        except yaml.YAMLError as err:
+            problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+            raise ValueError(f"{algorithm!r}: the value of {name} is not YAML ({problem})") from err
+    return base, settings
+
+
+def _merge(merged: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """Settings over settings; a mapping over a mapping merges key by key."""
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+
+
 def hyperparameter_file(algorithm: str) -> Path:
-    """``sb3/PPO`` -> ``hyperparams/sb3_ppo.yaml``; ``sb3/PG-mean`` shares ``sb3_pg.yaml``."""
-    base = algorithm.split("-")[0]
+    """``sb3/PPO`` -> ``hyperparams/sb3_ppo.yaml``; ``sb3/PG-mean`` and ``sb3/PG[...]`` share ``sb3_pg.yaml``."""
+    base = split_variant(algorithm)[0].split("-")[0]
     return HYPERPARAMS_DIR / (base.replace("/", "_").lower() + ".yaml")
 
 
@@ -52,21 +113,21 @@ def hyperparameters(algorithm: str, task_id: str) -> dict[str, Any]:
 
     A file with ``zoo: <algorithm>`` takes the task's settings from the installed rl_zoo3
     (:mod:`benchmarks.zoo_settings`) over its ``default:``; its ``tasks:`` serve the tasks the
-    zoo has no entry for."""
+    zoo has no entry for. An ablation's settings (:func:`split_variant`) come last."""
     path, data = _load(algorithm)
     merged = copy.deepcopy(data.get("default") or {})
     zoo = _zoo_settings(path, data, task_id)
-    overrides = zoo[0] if zoo is not None else ((data.get("tasks") or {}).get(task_id) or {})
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = {**merged[key], **value}
-        else:
-            merged[key] = value
+    _merge(merged, zoo[0] if zoo is not None else ((data.get("tasks") or {}).get(task_id) or {}))
+    _merge(merged, split_variant(algorithm)[1])
     return merged
 
 
 def settings_source(algorithm: str, task_id: str) -> str:
     """Where ``hyperparameters(algorithm, task_id)`` come from, in words (each run record keeps it)."""
+    base, changed = split_variant(algorithm)
+    if changed:
+        settings = ", ".join(f"{name}={value!r}" for name, value in changed.items())
+        return f"{settings_source(base, task_id)}; ablation: {settings} over it"
     try:
         path, data = _load(algorithm)
     except ValueError:

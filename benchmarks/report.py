@@ -35,6 +35,7 @@ import numpy as np
 
 from pg_ext.envs import get_task
 
+from .config import split_variant
 from .runner import load_records
 from .suites import BUILTINS, OURS_SB3, OURS_TORCHRL
 
@@ -295,6 +296,35 @@ def comparison_table(grouped) -> str:
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+def ablation_table(grouped) -> str:
+    """Per task, each ablation row (``sb3/QVAC[critic_target=lambda]``, :func:`benchmarks.config.split_variant`)
+    against its base algorithm's row at the same budget: final return and at the task's equal steps, each
+    IQM [95% CI] (seeds), and P(ablation > base) on the final return."""
+    lines = ["### Ablations against their base algorithm (same task and budget; IQM [95% CI] (seeds); "
+             "P(ablation > base): the probability that a run of the ablation beats a run of the base, on the "
+             "final return, [95% CI])", "",
+             "| task | base | changed | base final | ablation final | P(ablation > base) | equal steps | "
+             "base there | ablation there |",
+             "|---|---|---|---|---|---|---:|---|---|"]
+    fmt = "{:.1f} [{:.1f}, {:.1f}] ({})".format
+    for task in sorted(grouped):
+        by_algo = grouped[task]
+        common = equal_steps(by_algo)
+        for _, recs in sorted(by_algo.items()):
+            base, changed = split_variant(_algorithm(recs))
+            budget = recs[0]["budget"]
+            bases = [r for rs in by_algo.values() for r in rs if r["algorithm"] == base and r["budget"] == budget]
+            if not changed or not bases:
+                continue
+            settings = ", ".join(f"{name}={value}" for name, value in changed.items())
+            finals = [[r["final_return"] for r in rows] for rows in (bases, recs)]
+            at_common = [[return_at(r["curve"], common) for r in rows] for rows in (bases, recs)]
+            cells = [fmt(*_iqm_or_single(values), len(values)) for values in (*finals, *at_common)]
+            lines.append(f"| {task} | {base} | {settings} | {cells[0]} | {cells[1]} | "
+                         f"{_p_text(finals[1], finals[0])} | {common:,} | {cells[2]} | {cells[3]} |")
+    return "\n".join(lines) if len(lines) > 4 else ""
+
+
 def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | None:
     """Whether a task's table ranks anything: the leader's 95% CI (final return, IQM) against random
     actions' (every random row pooled) and the last learning row's, of those with 2+ seeds; and,
@@ -491,7 +521,7 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
     for table in (separation_table(grouped), aggregate_table(grouped), comparison_table(grouped),
-                  wall_clock_table(grouped)):
+                  wall_clock_table(grouped), ablation_table(grouped)):
         if table:
             parts += [table, ""]
     failed = failures(records)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .algorithms import EvalSchedule
+from .config import split_variant
 from .runner import RunSpec
 
 OURS_SB3 = ["sb3/LSRS", "sb3/CEM", "sb3/PG-none", "sb3/PG-mean", "sb3/PG-optimal", "sb3/PG-value", "sb3/QVAC"]
@@ -28,6 +29,8 @@ class Suite:
     run_budgets: dict[tuple[str, str], int] = field(default_factory=dict)  # (algorithm, task): env steps
 
     def budget(self, algorithm: str, task: str) -> int:
+        """Env steps of ``algorithm`` on ``task``; an ablation (``sb3/QVAC[...]``) gets its base algorithm's."""
+        algorithm = split_variant(algorithm)[0]
         if (algorithm, task) in self.run_budgets:
             return int(self.run_budgets[(algorithm, task)])
         return int(self.base_budget(task) * self.algorithm_budgets.get(algorithm, 1))
