@@ -244,11 +244,19 @@ def test_qvac_gives_the_same_actor_gradient_in_sb3_and_torchrl(layout, normalize
     _assert_close(f"QVAC actor, layout={layout}, normalize_advantage={normalize_advantage}", got, expected)
 
 
-def test_qvac_takes_the_same_critic_step_in_sb3_and_torchrl():
-    # every segment terminates, so no next action is sampled (the two sides draw from different
-    # streams); one SGD pass on the whole batch (it is smaller than critic_batch_size) on each side
-    spec = [(6, True, True), (9, True, True), (4, True, True)]
-    model = _qvac(n_critic_epochs=1)
+CRITIC_LAYOUTS = {
+    # every segment terminates, so no next action is sampled (the two sides draw from different streams)
+    "td": ([(6, True, True), (9, True, True), (4, True, True)], [[0], [1], [2]]),
+    # TD(lambda) samples nothing: rows of two episodes, one cut by the batch's end, bootstrap from v
+    "lambda": (LAYOUTS["back_to_back"][0], LAYOUTS["back_to_back"][1]),
+}
+
+
+@pytest.mark.parametrize("critic_target", list(CRITIC_LAYOUTS))
+def test_qvac_takes_the_same_critic_step_in_sb3_and_torchrl(critic_target):
+    # one SGD pass on the whole batch (it is smaller than critic_batch_size) on each side
+    spec, rows = CRITIC_LAYOUTS[critic_target]
+    model = _qvac(n_critic_epochs=1, critic_target=critic_target, gae_lambda=0.8)
     segments = _segments(spec, seed=2)
     _fill(model, segments)
     q, v = _qvalue(model.q_critic), _value(model.v_critic)
@@ -261,12 +269,29 @@ def test_qvac_takes_the_same_critic_step_in_sb3_and_torchrl():
     expected.update({f"v.{n}": p.detach() - before[f"v.{n}"] for n, p in model.v_critic.named_parameters()})
 
     actor, _ = _torchrl_actor(model.policy)
-    loss = QVACLoss(actor, q, v)
+    loss = QVACLoss(actor, q, v, critic_target=critic_target, lmbda=0.8)
     params = [*q.parameters(), *v.parameters()]
     optimizer = torch.optim.SGD(params, lr=0.1)
-    losses = loss.critic_loss(_rows(segments, [[0], [1], [2]]))
+    batch = _rows(segments, rows)
+    losses = loss.critic_loss(batch)
+    # the flat transitions' minibatch loss on all of them is the whole batch's loss (targets fixed before)
+    flat = loss.minibatch_critic_loss(loss.transitions(batch))
+    for key in ("loss_qvalue", "loss_value"):
+        torch.testing.assert_close(flat[key], losses[key], rtol=1e-6, atol=1e-9)
     sum(val for k, val in losses.items() if k.startswith("loss_")).backward()
     optimizer.step()
     got = {f"q.{n}": p.detach() - before[f"q.{n}"] for n, p in q.module.critic.named_parameters()}
     got.update({f"v.{n}": p.detach() - before[f"v.{n}"] for n, p in v.module.critic.named_parameters()})
-    _assert_close("QVAC critic step (parameter change)", got, expected)
+    _assert_close(f"QVAC critic step (parameter change), critic_target={critic_target!r}", got, expected)
+
+
+def test_transitions_made_for_one_critic_target_are_refused_by_the_other():
+    model = _qvac()
+    segments = _segments(CRITIC_LAYOUTS["td"][0], seed=2)
+    actor, _ = _torchrl_actor(model.policy)
+    one_step = QVACLoss(actor, _qvalue(model.q_critic), _value(model.v_critic))
+    lam = QVACLoss(actor, _qvalue(model.q_critic), _value(model.v_critic), critic_target="lambda")
+    with pytest.raises(KeyError, match="no \\('qvac', 'target'\\): made with another critic_target"):
+        lam.minibatch_critic_loss(one_step.transitions(_rows(segments, CRITIC_LAYOUTS["td"][1])))
+    with pytest.raises(ValueError, match="lmbda must be in"):
+        QVACLoss(actor, _qvalue(model.q_critic), _value(model.v_critic), critic_target="lambda", lmbda=1.5)

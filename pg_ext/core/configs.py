@@ -174,6 +174,8 @@ QVAC_TORCHRL_NAMES: dict[str, tuple[str, ...]] = {
     "n_actor_epochs": ("QVACTrainer.actor_steps", "QVACTrainer.from_env.actor_steps",
                        "QVACOptimizationStepper.actor_steps"),
     "normalize_advantage": ("QVACLoss.normalize_advantage",),
+    "critic_target": ("QVACLoss.critic_target",),
+    "gae_lambda": ("QVACLoss.lmbda",),
     "clip_range": ("QVACLoss.clip_epsilon",),
     "consistency_coef": ("QVACLoss.consistency_coeff",),
     "n_consistency_samples": ("QVACLoss.consistency_samples",),

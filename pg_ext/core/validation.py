@@ -316,6 +316,7 @@ def qvac_rules() -> dict[str, Rule]:
         "rollout": Rule("choice", choices=QVAC_ROLLOUTS),
         "critic_target": Rule("choice", choices=QVAC_CRITIC_TARGETS),
         "gae_lambda": _UNIT,
+        "lmbda": _UNIT,  # TorchRL's name of gae_lambda
         "normalize_advantage": _FLAG,
         # the actor's passes: SB3's epochs and minibatches, TorchRL's steps per batch
         "n_actor_epochs": _count(1),

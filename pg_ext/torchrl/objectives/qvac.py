@@ -24,6 +24,7 @@ from pg_ext.core.critics import (
     qvac_critic_losses,
     segment_ends,
 )
+from pg_ext.core.returns import lambda_returns
 from pg_ext.core.validation import validate_qvac_hyperparameters
 
 from ._common import (_as_trajectories, _ChapterLoss, _check_batch, _check_probabilistic_actor, _entropy_bonus, _Entry,
@@ -48,6 +49,12 @@ class QVACLoss(_ChapterLoss):
       a row) it is sampled from the actor at the next observation, so a truncated
       episode still bootstraps; after a termination nothing bootstraps;
     - ``loss_value``: :func:`pg_ext.core.critics.v_td_loss`, (8.16);
+    - with ``critic_target="lambda"`` both critics regress instead on the TD(lambda) targets of
+      :func:`pg_ext.core.returns.lambda_returns` (trace ``lmbda``, bootstrapped with v, without
+      gradient), the SB3 QVAC's ``critic_target="lambda"``: :meth:`transitions` computes them
+      once per batch, with v as it stands then (as the SB3 QVAC does before its fit);
+      :meth:`critic_loss` on a whole batch computes them at each call, with v as it stands
+      (as TorchRL's losses compute their value targets);
     - ``loss_consistency`` (when ``consistency_coeff > 0``): ``consistency_coeff`` times
       :func:`pg_ext.core.critics.consistency_penalty`, (v(x) - mean_j q(x, u_j))^2 with
       ``consistency_samples`` actions u_j ~ u_theta(. | x): the chapter's way of imposing
@@ -91,6 +98,10 @@ class QVACLoss(_ChapterLoss):
         gamma (float): discount factor. Defaults to 0.99.
         qvalue_coeff, value_coeff (float): weights of the TD losses.
         td_target (str): ``"semi_gradient"`` (default) or ``"residual"``.
+        critic_target (str): ``"td"`` (default), the one-step targets of (8.14)/(8.16), or
+            ``"lambda"``, TD(lambda) targets for both critics (SB3 QVAC's ``critic_target``).
+        lmbda (float): lambda of ``critic_target="lambda"``, in [0, 1] (SB3 QVAC's
+            ``gae_lambda``). Defaults to 0.95.
         normalize_advantage (bool): divide the advantage by its std over the batch (not centred).
         clip_epsilon (float, optional): the actor's loss on :meth:`transitions` minibatches
             (:meth:`surrogate_loss`) is PPO's clipped surrogate of (8.17) with this clip
@@ -128,7 +139,8 @@ class QVACLoss(_ChapterLoss):
                  consistency_samples: int = _QVAC.n_consistency_samples,
                  consistency_detach: str | None = _QVAC.consistency_detach, gamma: float = _QVAC.gamma,
                  qvalue_coeff: float = _QVAC.qvalue_coeff, value_coeff: float = _QVAC.value_coeff,
-                 td_target: str = _QVAC.td_target, normalize_advantage: bool = _QVAC.normalize_advantage,
+                 td_target: str = _QVAC.td_target, critic_target: str = _QVAC.critic_target,
+                 lmbda: float = _QVAC.gae_lambda, normalize_advantage: bool = _QVAC.normalize_advantage,
                  clip_epsilon: float | None = _QVAC.clip_range, entropy_coeff: float = _QVAC.ent_coef,
                  samples_mc_entropy: int = _QVAC.samples_mc_entropy):
         _check_probabilistic_actor(actor_network, "QVACLoss")
@@ -136,7 +148,8 @@ class QVACLoss(_ChapterLoss):
         hp = validate_qvac_hyperparameters(
             "QVACLoss", consistency_coeff=consistency_coeff, consistency_samples=consistency_samples,
             consistency_detach=consistency_detach, gamma=gamma, qvalue_coeff=qvalue_coeff, value_coeff=value_coeff,
-            td_target=td_target, normalize_advantage=normalize_advantage, clip_epsilon=clip_epsilon,
+            td_target=td_target, critic_target=critic_target, lmbda=lmbda, normalize_advantage=normalize_advantage,
+            clip_epsilon=clip_epsilon,
             entropy_coeff=entropy_coeff, samples_mc_entropy=samples_mc_entropy)
         self._init_loss(hp, actor_network=actor_network, qvalue_network=qvalue_network, value_network=value_network)
         discrete, why = _is_discrete_actor(actor_network, self.tensor_keys.action)
@@ -240,15 +253,28 @@ class QVACLoss(_ChapterLoss):
         # a row may hold several episodes: each segment's last step takes the sampled action
         return torch.where(segment_ends(done, mask)[..., None], sampled, shifted)
 
-    def _critic_losses(self, p: dict, next_actions: torch.Tensor | None = None) -> dict:
+    @torch.no_grad()
+    def _lambda_targets(self, p: dict) -> torch.Tensor:
+        """TD(lambda) targets of time-ordered rows (:func:`pg_ext.core.returns.lambda_returns`), bootstrapped
+        with v as it stands; every segment's last step bootstraps from v at its final observation."""
+        next_v = p["v"](p["next_obs"]).to(p["rewards"].dtype)
+        return lambda_returns(p["rewards"], next_v, segment_ends(p["done"], p["mask"]),
+                              p["terminated"] & p["mask"], self.gamma, self.lmbda)
+
+    def _critic_losses(self, p: dict, next_actions: torch.Tensor | None = None,
+                       targets: torch.Tensor | None = None) -> dict:
         m = p["mask"].to(p["obs"].dtype)
         term = p["terminated"] & p["mask"]
-        if next_actions is None:
+        one_step = self.critic_target == "td"
+        if one_step and next_actions is None:
             next_actions = self._next_actions(p)
+        if not one_step and targets is None:
+            targets = self._lambda_targets(p)
         valid = p["mask"]
         losses = qvac_critic_losses(
             p["q"], p["v"], p["obs"], p["actions"], p["rewards"], p["next_obs"], next_actions, term, self.gamma,
-            target=self.td_target, mask=m, qvalue_coeff=self.qvalue_coeff, value_coeff=self.value_coeff,
+            targets=None if one_step else targets.to(m.dtype), target=self.td_target, mask=m,
+            qvalue_coeff=self.qvalue_coeff, value_coeff=self.value_coeff,
             consistency_coeff=self.consistency_coeff, consistency_obs=p["obs"][valid],
             consistency_detach=self.consistency_detach,
             sample_actions=lambda: self._sample_actions(p["td"][valid], (self.consistency_samples,)).to(m.dtype))
@@ -293,20 +319,27 @@ class QVACLoss(_ChapterLoss):
 
     @torch.no_grad()
     def transitions(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """The batch's valid steps as one flat TensorDict ``(N,)``, each with its u_{k+1} for (8.14).
+        """The batch's valid steps as one flat TensorDict ``(N,)``, each with what its critic target
+        needs from the time-ordered batch, so the transitions can then be shuffled.
 
-        u_{k+1} is chosen on the time-ordered batch as :meth:`critic_loss` chooses it (the
-        batch's next action, or one sampled at x_{k+1} at a boundary) and stored under
-        ``("qvac", "next_action")``, so the transitions can then be shuffled.
+        With ``critic_target="td"``: its u_{k+1} for (8.14), chosen as :meth:`critic_loss` chooses
+        it (the batch's next action, or one sampled at x_{k+1} at a boundary), under
+        ``("qvac", "next_action")``. With ``"lambda"``: its TD(lambda) target, with v as it stands
+        now, under ``("qvac", "target")``.
         """
         p = self._prepare(tensordict)
         flat = p["td"][p["mask"]]
-        flat.set(("qvac", "next_action"), self._next_actions(p)[p["mask"]])
+        if self.critic_target == "td":
+            flat.set(("qvac", "next_action"), self._next_actions(p)[p["mask"]])
+        else:
+            flat.set(("qvac", "target"), self._lambda_targets(p)[p["mask"]])
         return flat
 
     def _flat_parts(self, flat: TensorDictBase) -> dict:
-        if ("qvac", "next_action") not in flat.keys(True):
-            raise KeyError("QVACLoss's minibatch losses take the output of QVACLoss.transitions(batch)")
+        needed = ("qvac", "next_action") if self.critic_target == "td" else ("qvac", "target")
+        if needed not in flat.keys(True):
+            raise KeyError(f"QVACLoss's minibatch losses take the output of QVACLoss.transitions(batch) (no "
+                           f"{needed!r}: made with another critic_target?)")
         self._check(flat)
         return self._parts(flat, torch.ones(flat.batch_size, dtype=torch.bool, device=flat.device))
 
@@ -314,8 +347,10 @@ class QVACLoss(_ChapterLoss):
         """:meth:`critic_loss` on transitions (a subset of :meth:`transitions`' output): the means
         of (8.14), (8.16) and the consistency penalty over those steps."""
         p = self._flat_parts(flat)
-        return TensorDict(self._critic_losses(p, flat.get(("qvac", "next_action")).to(p["actions"].dtype)),
-                          batch_size=[])
+        if self.critic_target == "td":
+            return TensorDict(self._critic_losses(p, next_actions=flat.get(("qvac", "next_action")).to(
+                p["actions"].dtype)), batch_size=[])
+        return TensorDict(self._critic_losses(p, targets=flat.get(("qvac", "target"))), batch_size=[])
 
     @torch.no_grad()
     def add_advantage(self, flat: TensorDictBase) -> TensorDictBase:
