@@ -498,8 +498,11 @@ def plot_name(task: str) -> str:
     return task.replace("/", "_") + ".png"
 
 
-def build_report(results_dir: Path, plots: bool = True) -> str:
-    """The report of ``results_dir/runs.jsonl`` (also written to ``report.md``); no records: FileNotFoundError."""
+def build_report(results_dir: Path, plots: bool = True, ablations_only: bool = False) -> str:
+    """The report of ``results_dir/runs.jsonl`` (also written to ``report.md``); no records: FileNotFoundError.
+
+    ``ablations_only``: a folder of ablations beside their base rows -- the per-task tables and the
+    ablation table, not the rankings and comparisons across algorithms."""
     records = load_records(results_dir / "runs.jsonl")
     if not records:
         raise FileNotFoundError(f"no run records in {results_dir / 'runs.jsonl'}")
@@ -520,8 +523,9 @@ def build_report(results_dir: Path, plots: bool = True) -> str:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
-    for table in (separation_table(grouped), aggregate_table(grouped), comparison_table(grouped),
-                  wall_clock_table(grouped), ablation_table(grouped)):
+    tables = (ablation_table,) if ablations_only else (separation_table, aggregate_table, comparison_table,
+                                                       wall_clock_table, ablation_table)
+    for table in (make(grouped) for make in tables):
         if table:
             parts += [table, ""]
     failed = failures(records)
@@ -565,6 +569,8 @@ README_SECTIONS = {
     "results": (README_START, README_END),
     "quick": ("<!-- quick:start (written by python -m benchmarks.report --section quick --readme) -->",
               "<!-- quick:end -->"),
+    "ablations": ("<!-- ablations:start (written by python -m benchmarks.report --section ablations --readme) -->",
+                  "<!-- ablations:end -->"),
 }
 
 
@@ -589,10 +595,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--readme", type=Path, help="also write the report into this README's results section")
     parser.add_argument("--section", choices=sorted(README_SECTIONS), default="results",
                         help="which of the README's sections --readme writes: the full suite's (results, the "
-                             "default) or the main job's (quick)")
+                             "default), the main job's (quick) or the ablations' (ablations: their per-task and "
+                             "ablation tables only)")
     args = parser.parse_args(argv)
     try:
-        report = build_report(args.results, plots=not args.no_plots)
+        report = build_report(args.results, plots=not args.no_plots, ablations_only=args.section == "ablations")
     except FileNotFoundError as err:  # before the README is touched: an empty report must not replace its tables
         parser.error(f"--results: {err}")
     print(report)

@@ -94,3 +94,27 @@ def test_the_ablation_table_sets_each_ablation_beside_its_base_at_the_same_budge
                     "401.0 [400.0, 402.0] (3) | 1.00 [1.00, 1.00] | 100,000 | 51.0 [50.0, 52.0] (3) | "
                     "81.0 [80.0, 82.0] (3) |"]
     assert ablation_table({"dmc/cartpole-swingup": {"sb3/QVAC": grouped["dmc/cartpole-swingup"]["sb3/QVAC"]}}) == ""
+
+
+def test_the_ablations_section_holds_the_task_tables_and_the_ablation_table_only(tmp_path):
+    import json
+
+    from benchmarks.report import README_SECTIONS, main
+
+    start, end = README_SECTIONS["ablations"]
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{start}\nthe old tables\n{end}\noutro\n")
+    results = tmp_path / "ablations"
+    results.mkdir()
+    lam = "sb3/QVAC[critic_target=lambda]"
+    records = [{**_record(algo, s, 0.0, value + s), "key": f"{algo}|t|{s}", "task": "dmc/cartpole-swingup",
+                "status": "ok", "timesteps": 200_000, "wall_seconds": 1.0}
+               for algo, value in (("sb3/QVAC", 150.0), (lam, 400.0)) for s in range(2)]
+    (results / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    main(["--results", str(results), "--readme", str(readme), "--section", "ablations", "--no-plots"])
+    text = readme.read_text()
+    assert text.startswith(f"intro\n{start}\n_Rebuilt by `python -m benchmarks.report --results {results} "
+                           "--section ablations`._") and text.endswith(f"{end}\noutro\n") and "the old tables" not in text
+    assert f"| {lam} | 2 | 400.5 [400.0, 401.0] |" in text
+    assert "| dmc/cartpole-swingup | sb3/QVAC | critic_target=lambda | 150.5 [150.0, 151.0] (2) |" in text
+    assert "Does the ranking separate?" not in text and "Across tasks" not in text
