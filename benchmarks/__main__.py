@@ -69,6 +69,7 @@ def parse_args(argv=None):
     from pg_ext.envs import get_task
 
     from .algorithms import get_runner
+    from .config import canonical_variant
 
     from pg_ext.core.ray_backend import check_address
 
@@ -85,6 +86,11 @@ def parse_args(argv=None):
     args.backend = args.backend or "local"
     # unknown ids end here, as a usage error listing the known ones, before any run starts
     for flag, ids, lookup in (("--tasks", args.tasks, get_task), ("--algos", args.algos, get_runner)):
+        if flag == "--algos" and ids:
+            try:  # one spelling per ablation, so resuming finds its records
+                args.algos = ids = [canonical_variant(name) for name in ids]
+            except ValueError as err:
+                parser.error(f"{flag}: {err}")
         for name in ids or []:
             try:
                 lookup(name)
@@ -108,9 +114,12 @@ def estimated_seconds(spec, records: list[dict]) -> float | None:
             if (r["algorithm"], r["task"], r["budget"]) == (spec.algorithm, spec.task, spec.budget)]
     if same:
         return sum(same) / len(same)
-    per_step = [seconds(r) / r["budget"] for r in ok if r["algorithm"] == spec.algorithm]
-    if per_step:
-        return sum(per_step) / len(per_step) * spec.budget
+    from .config import split_variant
+
+    for algorithm in (spec.algorithm, split_variant(spec.algorithm)[0]):  # an ablation: else its base's rate
+        per_step = [seconds(r) / r["budget"] for r in ok if r["algorithm"] == algorithm]
+        if per_step:
+            return sum(per_step) / len(per_step) * spec.budget
     return None
 
 

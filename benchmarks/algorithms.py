@@ -531,14 +531,25 @@ RUNNERS: dict[str, Callable[..., RunOutcome]] = {
 
 # what sb3_setup reads from a hyperparameter file, beside the class's own keywords
 _SB3_SETUP_KEYS = ("n_envs", "normalize", "normalize_gamma", "policy")
+# what the runners set themselves: an ablation of them would clash with the runner's own value
+_RUNNER_SET = ("seed", "verbose", "_init_setup_model", "env", "policy", "self")
+# the TorchRL rows whose ``loss_kwargs`` go to a pg_ext loss: its keywords are the settings there
+_TORCHRL_LOSSES = {"torchrl/PG": "PGLoss", "torchrl/QVAC": "QVACLoss"}
 
 
-def _settings_known(algorithm: str) -> set[str]:
-    """The settings an ablation of ``algorithm`` may change: an SB3 row's class keywords (its own and
-    SB3's) and sb3_setup's keys; any row's keys that its hyperparameter file names somewhere."""
+def _keywords(fn) -> set[str]:
+    import inspect
+
+    return {name for name, parameter in inspect.signature(fn).parameters.items()
+            if parameter.kind not in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL)} - set(_RUNNER_SET)
+
+
+def _settings_known(base: str) -> set[str]:
+    """The settings an ablation of ``base`` may change: an SB3 row's class keywords (its own and SB3's) and
+    sb3_setup's keys; any row's keys that its hyperparameter file names somewhere; never the ones the
+    runner sets itself (the seed, ...) or the row fixes (``sb3/PG-mean``'s baseline)."""
     from .config import _load
 
-    base = split_variant(algorithm)[0]
     known: set[str] = set()
     try:
         _, data = _load(base)
@@ -547,32 +558,53 @@ def _settings_known(algorithm: str) -> set[str]:
     except ValueError:
         pass
     if base in _SB3_CLASSES:
-        import inspect
-
         from pg_ext.sb3._env import SB3_ARGUMENT_DEFAULTS
         from pg_ext.sb3._population_glue import SEARCH_ARGUMENT_DEFAULTS
 
-        cls, _ = _sb3_class(base)
-        known.update(name for name, parameter in inspect.signature(cls.__init__).parameters.items()
-                     if parameter.kind is not parameter.VAR_KEYWORD and name not in ("self", "policy", "env"))
-        known.update(SB3_ARGUMENT_DEFAULTS, SEARCH_ARGUMENT_DEFAULTS, _SB3_SETUP_KEYS)
-    return known
+        cls, fixed = _sb3_class(base)
+        known.update(_keywords(cls.__init__), SB3_ARGUMENT_DEFAULTS, SEARCH_ARGUMENT_DEFAULTS, _SB3_SETUP_KEYS)
+        known -= set(fixed)
+    return known - set(_RUNNER_SET)
+
+
+def _refuse_unknown(algorithm: str, where: str, names, known: set[str], elsewhere: dict[str, str]) -> None:
+    import difflib
+
+    for name in names:
+        if name in known:
+            continue
+        if name in elsewhere:
+            raise ValueError(f"{algorithm!r}: {name} {elsewhere[name]}")
+        close = difflib.get_close_matches(name, sorted(known), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"{algorithm!r}: {where} has no setting {name!r}{hint}")
 
 
 def check_variant(algorithm: str) -> None:
-    """Refuse an ablation that names a setting its algorithm does not have (a typo would otherwise fail
-    every run in its worker, or, for a TorchRL row, be silently ignored)."""
-    import difflib
-
-    _, changed = split_variant(algorithm)
+    """Refuse an ablation that names a setting its algorithm does not have or that its runner sets itself
+    (a typo would otherwise fail every run in its worker, or, for the built-in TorchRL rows, be ignored);
+    a TorchRL PG/QVAC row's ``loss_kwargs`` are checked against its loss's keywords."""
+    base, changed = split_variant(algorithm)
     if not changed:
         return
-    known = _settings_known(algorithm)
-    for name in changed:
-        if name not in known:
-            close = difflib.get_close_matches(name, sorted(known), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ValueError(f"{algorithm!r}: {split_variant(algorithm)[0]} has no setting {name!r}{hint}")
+    loss_keywords: set[str] = set()
+    if base in _TORCHRL_LOSSES:
+        import pg_ext.torchrl as pg_torchrl
+
+        loss_keywords = _keywords(getattr(pg_torchrl, _TORCHRL_LOSSES[base]).__init__)
+    if base in _SB3_CLASSES:
+        fixed = _SB3_CLASSES[base][2]
+        for name in changed:
+            if name in fixed:
+                raise ValueError(f"{algorithm!r}: {base} fixes {name}={fixed[name]!r}; ablate "
+                                 f"{_SB3_CLASSES[base][1]} through a row that does not fix it")
+    elsewhere = {name: f"is a setting of {_TORCHRL_LOSSES[base]}: write loss_kwargs={{{name}: ...}}"
+                 for name in loss_keywords}
+    elsewhere.update({name: "is set by the runner (the seed: --seeds)" for name in _RUNNER_SET})
+    _refuse_unknown(algorithm, base, changed, _settings_known(base), elsewhere)
+    if loss_keywords and isinstance(changed.get("loss_kwargs"), dict):
+        _refuse_unknown(algorithm, f"{base}'s loss_kwargs ({_TORCHRL_LOSSES[base]})", changed["loss_kwargs"],
+                        loss_keywords, {})
 
 
 def known_algorithms() -> list[str]:

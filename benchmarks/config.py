@@ -14,6 +14,7 @@ task. Its runs are rows of their own in the records and the report.
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 from typing import Any
 
@@ -24,27 +25,59 @@ HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 _ACTIVATIONS = {"relu": "ReLU", "tanh": "Tanh", "elu": "ELU", "leaky_relu": "LeakyReLU", "silu": "SiLU"}
 
 
-def _split_entries(inner: str) -> list[str]:
-    """``a=1,b=[2, 3]`` -> ``["a=1", "b=[2, 3]"]``: commas inside brackets or braces belong to a value."""
+def _split_entries(inner: str) -> list[str] | None:
+    """``a=1,b=[2, 3]`` -> ``["a=1", "b=[2, 3]"]``: commas inside brackets or braces belong to a value;
+    None where the brackets do not pair up (``a=1][b=2``)."""
     entries, depth, start = [], 0, 0
     for i, char in enumerate(inner):
         depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
+        if depth < 0:
+            return None
         if char == "," and depth == 0:
             entries.append(inner[start:i])
             start = i + 1
     entries.append(inner[start:])
-    return [entry.strip() for entry in entries]
+    return [entry.strip() for entry in entries] if depth == 0 else None
 
 
 def _setting_value(text: str) -> Any:
-    """A setting's value as YAML reads it, with ``3e-4`` a number (YAML 1.1 wants ``3.0e-4``)."""
+    """A setting's value as YAML reads it, with ``3e-4`` a number (YAML 1.1 wants ``3.0e-4``) and ``1e6``
+    an integer; a mapping's keys must be names (``{critic_target:lambda}``, without the space YAML needs
+    after the colon, reads as one key)."""
     value = yaml.safe_load(text)
     if isinstance(value, str):
         try:
-            return float(value)
+            number = float(value)
         except ValueError:
             return value
+        if not math.isfinite(number):
+            return value
+        return int(number) if number.is_integer() and "." not in value else number
+    if isinstance(value, dict):
+        for key in value:
+            if not (isinstance(key, str) and key.isidentifier()):
+                raise ValueError(f"{key!r} is not a setting's name (write {{name: value}}, a space after the colon)")
     return value
+
+
+def _value_text(value: Any) -> str:
+    """A setting's value written back in the form :func:`_setting_value` reads, one spelling per value."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key}: {_value_text(item)}" for key, item in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value_text(item) for item in value) + "]"
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "null"}[value]
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def canonical_variant(algorithm: str) -> str:
+    """The one spelling of an ablation's id (its settings in the order given, values written alike):
+    ``sb3/QVAC[ gamma=9.5e-1 ]`` -> ``sb3/QVAC[gamma=0.95]``, so resuming and merging find its records."""
+    base, changed = split_variant(algorithm)
+    if not changed:
+        return algorithm
+    return base + "[" + ",".join(f"{name}={_value_text(value)}" for name, value in changed.items()) + "]"
 
 
 def split_variant(algorithm: str) -> tuple[str, dict[str, Any]]:
@@ -54,10 +87,11 @@ def split_variant(algorithm: str) -> tuple[str, dict[str, Any]]:
     if "[" not in algorithm and "]" not in algorithm:
         return algorithm, {}
     base, bracket, rest = algorithm.partition("[")
-    if not base or not bracket or not rest.endswith("]"):
+    entries = _split_entries(rest[:-1]) if rest.endswith("]") else None
+    if not base or not bracket or entries is None:
         raise ValueError(f"{algorithm!r}: an ablation is written <algorithm>[<setting>=<value>,...]")
     settings: dict[str, Any] = {}
-    for entry in _split_entries(rest[:-1]):
+    for entry in entries:
         name, equals, text = entry.partition("=")
         name = name.strip()
         if not equals or not name.isidentifier() or not text.strip():
@@ -69,6 +103,8 @@ def split_variant(algorithm: str) -> tuple[str, dict[str, Any]]:
         except yaml.YAMLError as err:
             problem = getattr(err, "problem", None) or str(err).splitlines()[0]
             raise ValueError(f"{algorithm!r}: the value of {name} is not YAML ({problem})") from err
+        except ValueError as err:
+            raise ValueError(f"{algorithm!r}: the value of {name}: {err}") from err
     return base, settings
 
 

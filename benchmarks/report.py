@@ -135,6 +135,12 @@ def _algorithm(recs: list[dict[str, Any]]) -> str:
     return recs[0]["algorithm"]
 
 
+def _is_ablation(recs: list[dict[str, Any]]) -> bool:
+    """An ablation's row (``sb3/QVAC[critic_target=lambda]``): set beside its base in the ablation table, left
+    out of the rankings across algorithms (it would set a task's best or last)."""
+    return bool(split_variant(_algorithm(recs))[1])
+
+
 def failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ok = {r["key"] for r in records if r.get("status") == "ok"}
     return [r for r in records if r.get("status") != "ok" and r["key"] not in ok]
@@ -201,7 +207,7 @@ def normalised_scores(grouped) -> dict[str, np.ndarray]:
             continue
         floor = float(np.mean(floor_runs))
         learned = {a: np.array([r["final_return"] for r in recs]) for a, recs in by_algo.items()
-                   if _algorithm(recs) != "random"}
+                   if _algorithm(recs) != "random" and not _is_ablation(recs)}
         if not learned:
             continue
         best = max(float(np.mean(v)) for v in learned.values())
@@ -334,7 +340,8 @@ def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | Non
     (the leader's lower bound above random's and the last's upper bounds) and ``"clear of the
     runner-up"``; None without random rows or two learning rows."""
     final = lambda r: r["final_return"]  # noqa: E731
-    learning = [a for a, recs in by_algo.items() if _algorithm(recs) != "random" and len(recs) > 1]
+    learning = [a for a, recs in by_algo.items()
+                if _algorithm(recs) != "random" and not _is_ablation(recs) and len(recs) > 1]
     floor = [final(r) for recs in by_algo.values() if _algorithm(recs) == "random" for r in recs]
     if not floor or len(learning) < 2:
         return None

@@ -13,6 +13,25 @@ def test_a_plain_id_changes_nothing():
     assert split_variant("sb3/QVAC") == ("sb3/QVAC", {})
 
 
+def test_one_spelling_per_ablation():
+    from benchmarks.config import canonical_variant
+
+    assert canonical_variant("sb3/QVAC[ gamma=9.5e-1 , n_steps=1e3, normalize=False]") == \
+        "sb3/QVAC[gamma=0.95,n_steps=1000,normalize=false]"
+    for algorithm in ("sb3/QVAC", "sb3/QVAC[critic_target=lambda]", "torchrl/QVAC[loss_kwargs={critic_target: lambda}]",
+                      "sb3/QVAC[critic_kwargs={hidden_sizes: [256, 256]}]", "sb3/QVAC[consistency_coef=1.0]"):
+        assert canonical_variant(algorithm) == algorithm
+    assert type(split_variant("sb3/QVAC[n_steps=1e3]")[1]["n_steps"]) is int
+    assert split_variant("sb3/QVAC[x=inf]")[1] == {"x": "inf"}  # not a number a setting could take
+
+
+def test_the_command_line_runs_the_one_spelling(tmp_path):
+    from benchmarks.__main__ import parse_args
+
+    args = parse_args(["--algos", "sb3/QVAC[ critic_target=lambda ]", "--out", str(tmp_path), "--dry-run"])
+    assert args.algos == ["sb3/QVAC[critic_target=lambda]"]
+
+
 def test_values_are_read_as_yaml_with_exponents_as_numbers():
     base, changed = split_variant("sb3/QVAC[critic_target=lambda, critic_learning_rate=3e-4, normalize=false, "
                                   "policy_kwargs={net_arch: {qf: [256, 256], vf: [256, 256]}}]")
@@ -52,8 +71,19 @@ def test_an_ablation_runs_on_its_base_algorithms_runner_and_budget():
     ("sb3/QVAC[gamma]", "'gamma' is not <setting>=<value>"),
     ("sb3/QVAC[gamma=]", "'gamma=' is not <setting>=<value>"),
     ("sb3/QVAC[gamma=0.9,gamma=0.8]", "gamma is set twice"),
-    ("sb3/QVAC[hidden=[64]", "the value of hidden is not YAML"),
+    ("sb3/QVAC[hidden=[64]", "an ablation is written"),
+    ("sb3/QVAC[gamma=@x]", "the value of gamma is not YAML"),
     ("sb3/QVACC[gamma=0.9]", "unknown algorithm 'sb3/QVACC'"),
+    ("sb3/QVAC[gamma=0.9][n_steps=256]", "an ablation is written"),
+    ("sb3/QVAC[gamma=0.9]n_steps=256]", "an ablation is written"),
+    ("torchrl/QVAC[loss_kwargs={critic_target:lambda}]", "'critic_target:lambda' is not a setting's name"),
+    # what the row fixes, or the runner sets, cannot be ablated: the run would not change, or would fail
+    ("sb3/PG-mean[baseline=value]", "sb3/PG-mean fixes baseline='mean'; ablate PG through a row that does not fix it"),
+    ("sb3/QVAC[seed=3]", "seed is set by the runner"),
+    # a TorchRL PG/QVAC row's loss settings go through its loss_kwargs, checked against the loss
+    ("torchrl/QVAC[critic_target=lambda]", "critic_target is a setting of QVACLoss: write loss_kwargs={critic_target"),
+    ("torchrl/QVAC[loss_kwargs={critic_targt: lambda}]",
+     "torchrl/QVAC's loss_kwargs (QVACLoss) has no setting 'critic_targt'; did you mean 'critic_target'?"),
 ])
 def test_a_bad_ablation_is_refused_naming_what_is_wrong(algorithm, message):
     with pytest.raises(ValueError) as caught:
@@ -94,6 +124,21 @@ def test_the_ablation_table_sets_each_ablation_beside_its_base_at_the_same_budge
                     "401.0 [400.0, 402.0] (3) | 1.00 [1.00, 1.00] | 100,000 | 51.0 [50.0, 52.0] (3) | "
                     "81.0 [80.0, 82.0] (3) |"]
     assert ablation_table({"dmc/cartpole-swingup": {"sb3/QVAC": grouped["dmc/cartpole-swingup"]["sb3/QVAC"]}}) == ""
+
+
+def test_an_ablation_does_not_set_a_tasks_best_or_last_in_the_rankings():
+    from benchmarks.report import normalised_scores, separation
+
+    lam, bad = "sb3/QVAC[critic_target=lambda]", "sb3/QVAC[n_steps=8]"
+    by_algo = {"random": [_record("random", s, 0.0, 0.0) for s in range(2)],
+               "sb3/QVAC": [_record("sb3/QVAC", s, 0.0, 100.0 + s) for s in range(2)],
+               "sb3/PPO": [_record("sb3/PPO", s, 0.0, 50.0 + s) for s in range(2)],
+               lam: [_record(lam, s, 0.0, 900.0 + s) for s in range(2)],
+               bad: [_record(bad, s, 0.0, -50.0 + s) for s in range(2)]}
+    scores = normalised_scores({"t": by_algo})
+    assert set(scores) == {"sb3/QVAC", "sb3/PPO"} and scores["sb3/QVAC"].mean() == pytest.approx(1.0)
+    found = separation(by_algo)
+    assert (found["leader"][0], found["last"][0]) == ("sb3/QVAC", "sb3/PPO")
 
 
 def test_the_ablations_section_holds_the_task_tables_and_the_ablation_table_only(tmp_path):

@@ -470,6 +470,37 @@ def test_qvac_stepper_repeated_actor_steps_importance_weight_the_old_samples():
         assert same == ratio_weighted
 
 
+def test_qvac_stepper_fixes_the_lambda_targets_once_per_batch():
+    """With critic_target="lambda" every critic pass, whole-batch too, regresses on the targets of v
+    as it stood before the first pass (as the SB3 QVAC's fit), not on targets recomputed per step."""
+    from types import SimpleNamespace
+
+    def fresh():
+        torch.manual_seed(0)
+        actor, _ = _actor()
+        loss = QVACLoss(actor, _qvalue(), _value(), critic_target="lambda", lmbda=0.9)
+        trainer = SimpleNamespace(loss_module=loss, clip_grad_norm=False, clip_norm=None,
+                                  compute_loss=lambda data, method: getattr(loss, method)(data))
+        critics = [*loss.qvalue_network.parameters(), *loss.value_network.parameters()]
+        return loss, torch.optim.SGD(critics, lr=0.2), trainer
+
+    td = _batch(lengths=[9, 5, 9, 9, 2, 9])
+    loss, sgd, trainer = fresh()
+    QVACOptimizationStepper(torch.optim.SGD(loss.actor_network.parameters(), lr=0.0), sgd, critic_steps=3,
+                            actor_steps=0).step(trainer, td)
+    stepped = [p.detach().clone() for p in loss.value_network.parameters()]
+    for fixed in (True, False):
+        ref, ref_sgd, _ = fresh()
+        flat = ref.transitions(td)
+        for _ in range(3):
+            ref_sgd.zero_grad()
+            losses = ref.minibatch_critic_loss(flat) if fixed else ref.critic_loss(td)
+            (losses["loss_qvalue"] + losses["loss_value"]).backward()
+            ref_sgd.step()
+        same = all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(stepped, ref.value_network.parameters()))
+        assert same == fixed
+
+
 def _mean_normal_entropy(actor_net, td, mask) -> torch.Tensor:
     """The policy's entropy by hand: sum_i (1/2) log(2 pi e sigma_i^2) per step, averaged over the valid steps."""
     _, scale = NormalParamExtractor()(actor_net(td["observation"]))

@@ -311,6 +311,10 @@ class QVACOptimizationStepper(OptimizationStepper):
     plain estimate on those samples would not be. Gradients are clipped with the trainer's
     ``clip_grad_norm``/``clip_norm``. Returns the last critic losses, the last actor loss,
     both gradient norms and, for the surrogate, ``clip_fraction`` and ``approx_kl``.
+
+    With the loss's ``critic_target="lambda"`` the critic passes always take the batch's
+    transitions (whole, or in minibatches), whose TD(lambda) targets are computed once per
+    batch before the first pass, as the SB3 QVAC computes them before its fit.
     """
 
     def __init__(self, actor_optimizer: torch.optim.Optimizer, critic_optimizer: torch.optim.Optimizer, *,
@@ -350,8 +354,12 @@ class QVACOptimizationStepper(OptimizationStepper):
         minibatched = self.minibatch_size is not None
         surrogate = uses_clipped_surrogate(self.actor_steps, getattr(trainer.loss_module, "clip_epsilon", None),
                                            minibatched)
-        flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate else None
-        critic_data, critic_method = (flat, "minibatch_critic_loss") if minibatched else (sub_batch, "critic_loss")
+        # TD(lambda) targets are fixed per batch (as the SB3 QVAC fixes them before its fit): on the
+        # transitions, whole or in minibatches, never recomputed by a whole-batch critic_loss per step
+        fixed_targets = getattr(trainer.loss_module, "critic_target", "td") == "lambda"
+        flat = trainer.compute_loss(sub_batch, method="transitions") if surrogate or fixed_targets else None
+        critic_data, critic_method = ((flat, "minibatch_critic_loss") if minibatched or fixed_targets
+                                      else (sub_batch, "critic_loss"))
         for _ in range(self.critic_steps):
             for data in self._pass(critic_data):
                 losses = trainer.compute_loss(data, method=critic_method)

@@ -52,9 +52,10 @@ class QVACLoss(_ChapterLoss):
     - with ``critic_target="lambda"`` both critics regress instead on the TD(lambda) targets of
       :func:`pg_ext.core.returns.lambda_returns` (trace ``lmbda``, bootstrapped with v, without
       gradient), the SB3 QVAC's ``critic_target="lambda"``: :meth:`transitions` computes them
-      once per batch, with v as it stands then (as the SB3 QVAC does before its fit);
+      once per batch, with v as it stands then (as the SB3 QVAC does before its fit;
+      :class:`~pg_ext.torchrl.QVACOptimizationStepper` takes its critic passes on them);
       :meth:`critic_loss` on a whole batch computes them at each call, with v as it stands
-      (as TorchRL's losses compute their value targets);
+      (as TorchRL's losses compute their value targets), the same on a batch's first step;
     - ``loss_consistency`` (when ``consistency_coeff > 0``): ``consistency_coeff`` times
       :func:`pg_ext.core.critics.consistency_penalty`, (v(x) - mean_j q(x, u_j))^2 with
       ``consistency_samples`` actions u_j ~ u_theta(. | x): the chapter's way of imposing
