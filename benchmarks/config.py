@@ -60,12 +60,12 @@ def _setting_value(text: str) -> Any:
     return value
 
 
-def _value_text(value: Any) -> str:
+def setting_text(value: Any) -> str:
     """A setting's value written back in the form :func:`_setting_value` reads, one spelling per value."""
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{key}: {_value_text(item)}" for key, item in value.items()) + "}"
+        return "{" + ", ".join(f"{key}: {setting_text(item)}" for key, item in value.items()) + "}"
     if isinstance(value, list):
-        return "[" + ", ".join(_value_text(item) for item in value) + "]"
+        return "[" + ", ".join(setting_text(item) for item in value) + "]"
     if isinstance(value, bool) or value is None:
         return {True: "true", False: "false", None: "null"}[value]
     return repr(value) if isinstance(value, float) else str(value)
@@ -77,7 +77,7 @@ def canonical_variant(algorithm: str) -> str:
     base, changed = split_variant(algorithm)
     if not changed:
         return algorithm
-    return base + "[" + ",".join(f"{name}={_value_text(value)}" for name, value in changed.items()) + "]"
+    return base + "[" + ",".join(f"{name}={setting_text(value)}" for name, value in changed.items()) + "]"
 
 
 def split_variant(algorithm: str) -> tuple[str, dict[str, Any]]:

@@ -35,7 +35,7 @@ import numpy as np
 
 from pg_ext.envs import get_task
 
-from .config import split_variant
+from .config import setting_text, split_variant
 from .runner import load_records
 from .suites import BUILTINS, OURS_SB3, OURS_TORCHRL
 
@@ -322,7 +322,7 @@ def ablation_table(grouped) -> str:
             bases = [r for rs in by_algo.values() for r in rs if r["algorithm"] == base and r["budget"] == budget]
             if not changed or not bases:
                 continue
-            settings = ", ".join(f"{name}={value}" for name, value in changed.items())
+            settings = ", ".join(f"{name}={setting_text(value)}" for name, value in changed.items())
             finals = [[r["final_return"] for r in rows] for rows in (bases, recs)]
             at_common = [[return_at(r["curve"], common) for r in rows] for rows in (bases, recs)]
             cells = [fmt(*_iqm_or_single(values), len(values)) for values in (*finals, *at_common)]

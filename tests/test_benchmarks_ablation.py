@@ -42,9 +42,9 @@ def test_values_are_read_as_yaml_with_exponents_as_numbers():
 
 def test_the_settings_go_over_the_files_on_every_task():
     plain = hyperparameters("sb3/QVAC", "classic/Pendulum-v1")
-    changed = hyperparameters("sb3/QVAC[critic_target=lambda,gamma=0.95]", "classic/Pendulum-v1")
+    changed = hyperparameters("sb3/QVAC[critic_target=td,gamma=0.95]", "classic/Pendulum-v1")
     assert plain["gamma"] == 0.9  # the file's task entry ...
-    assert changed == {**plain, "critic_target": "lambda", "gamma": 0.95}  # ... and the ablation over it
+    assert changed == {**plain, "critic_target": "td", "gamma": 0.95}  # ... and the ablation over it
     assert hyperparameters("sb3/QVAC[n_steps=256]", "dmc/cheetah-run")["n_steps"] == 256
 
 

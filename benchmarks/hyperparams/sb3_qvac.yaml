@@ -8,6 +8,12 @@
 # --consistency 0 1 --epochs 30 100` measures why, for a fixed policy: q - v of two
 # one-step-fitted MLP critics correlates 0.03-0.17 with the true advantage without the
 # consistency penalty, 0.36-0.68 with consistency_coef 1 (ceiling 0.92).
+# Both critics regress on TD(lambda) targets (critic_target: lambda, the class's gae_lambda 0.95)
+# rather than the one-step targets of (8.14)/(8.16): issue #20's ablation (README "What made QVAC
+# learn"; records in benchmarks/results/ablations/) found the one-step critics' q - v the weak part:
+# with TD(lambda) targets the mean final return rose on each of the five full-suite tasks (on
+# Swimmer within the seeds' spread), while on cartpole-swingup a consistency penalty (8.15)
+# moved it far less, wider critics not at all, and the penalty beside TD(lambda) undid most of its gain.
 algorithm: sb3/QVAC
 default:
   policy: MlpPolicy
@@ -24,5 +30,6 @@ default:
   clip_range: 0.2
   max_grad_norm: 0.5
   normalize_advantage: true
+  critic_target: lambda
 tasks:
   classic/Pendulum-v1: {gamma: 0.9, n_steps: 1024, learning_rate: 1.0e-3, normalize: false}

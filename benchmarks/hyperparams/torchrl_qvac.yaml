@@ -7,6 +7,10 @@
 # frames/s of one env on Hopper. Records made before session 5 used one whole-batch (8.17)
 # step per 1000-frame batch and 5 whole-batch critic steps; they were removed from
 # benchmarks/results/full when these settings replaced them.
+# Not yet here: critic_target lambda, which sb3_qvac.yaml now sets (issue #20's ablation). On
+# cartpole-swingup `torchrl/QVAC[loss_kwargs={critic_target: lambda}]` rose well above these
+# settings' records too (benchmarks/results/ablations/); it becomes this file's setting when the
+# torchrl/QVAC rows of the full suite are rerun with it, so that the records keep matching the file.
 algorithm: torchrl/QVAC
 default:
   n_envs: 8
