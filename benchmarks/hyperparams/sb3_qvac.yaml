@@ -1,8 +1,9 @@
 # pg_ext QVAC (separate fitted Q and V critics, advantage q - v, (8.13)-(8.18)) through its
-# SB3 class. No zoo entry exists; ours. The settings that learn Pendulum (issue #4, session 4):
-# the chapter's critics, q by (8.14) and v by (8.16), and an actor that takes 10 passes of
-# 64-sample steps on PPO's clipped surrogate of (8.17) per rollout, at PPO's update sizes
-# (zoo: Pendulum 4 x 1024 steps per update, MuJoCo 512 per env).
+# SB3 class. No zoo entry exists; ours. Issue #4 (session 4) found settings that learn Pendulum
+# with the chapter's one-step critics, q by (8.14) and v by (8.16) (test_qvac_learns_pendulum):
+# an actor that takes 10 passes of 64-sample steps on PPO's clipped surrogate of (8.17) per
+# rollout, at PPO's update sizes (zoo: Pendulum 4 x 1024 steps per update, MuJoCo 512 per env).
+# The file keeps them and now fits the critics to TD(lambda) targets on every task (below).
 # With one (8.17) step per rollout (the class defaults) QVAC did not learn Pendulum in
 # 100k-1M steps: `python -m benchmarks.qvac_advantage
 # --consistency 0 1 --epochs 30 100` measures why, for a fixed policy: q - v of two

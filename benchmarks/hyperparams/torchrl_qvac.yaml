@@ -1,5 +1,6 @@
-# pg_ext QVACTrainer.from_env, MLP TanhNormal actor and MLP q and v critics, with the settings
-# of sb3_qvac.yaml (issue #4): the chapter's one-step critics (8.14), (8.16) and PPO's update
+# pg_ext QVACTrainer.from_env, MLP TanhNormal actor and MLP q and v critics, with sb3_qvac.yaml's
+# settings (issue #4) but not yet its critic_target (see below): the chapter's one-step critics
+# (8.14), (8.16) and PPO's update
 # sizes -- per batch, 10 passes of 64-transition steps on the critics, then 10 on the clipped
 # surrogate of (8.17) (clip 0.2) -- with 2048 frames per batch on MuJoCo (SB3: 4 envs x 512)
 # and 4096 on Pendulum (test_qvac_trainer_with_clipped_minibatch_passes_learns_pendulum:

@@ -3,9 +3,10 @@
 # (python -m pg_ext.zoo train --algo qvac --env ID). Keywords are QVAC's; every one not set
 # here takes QVAC's default (core's QVACConfig).
 #
-# Settings: benchmarks/hyperparams/sb3_qvac.yaml (no zoo entry exists for QVAC): the chapter's
-# critics, q by (8.14) and v by (8.16), and an actor that takes 10 passes of 64-sample steps
-# on PPO's clipped surrogate of (8.17) per rollout, at PPO's update sizes. With one (8.17)
+# Settings: benchmarks/hyperparams/sb3_qvac.yaml (no zoo entry exists for QVAC): both critics
+# fitted to TD(lambda) targets (critic_target: lambda; issue #20's ablation found it lifts QVAC
+# on every full-suite task over the one-step (8.14), (8.16)), and an actor that takes 10 passes
+# of 64-sample steps on PPO's clipped surrogate of (8.17) per rollout, at PPO's update sizes. With one (8.17)
 # step per rollout (the class defaults) QVAC did not learn Pendulum in 100k-1M steps (see
 # that file and the README). Budgets: the benchmark's full suite (benchmarks/suites.py: 200k
 # env steps for the gradient methods); tasks outside that suite say where theirs comes from.
@@ -27,6 +28,7 @@ default: &default
   clip_range: 0.2
   max_grad_norm: 0.5
   normalize_advantage: true
+  critic_target: lambda
 
 # the benchmark's Pendulum entry; budget: 49,152 steps (12 updates of 4 x 1024), what the
 # README's Pendulum command and tests/test_sb3_pg_qvac.py::test_qvac_learns_pendulum run
