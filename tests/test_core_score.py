@@ -201,16 +201,22 @@ def test_step_weights_discounting():
 
 
 def test_reward_to_go_optimal_baseline_is_the_variance_minimising_constant():
-    """RTG form: b_i = sum_j h_ji g_ji / sum_j g_ji^2 minimises the batch's sum_j (h_ji - b g_ji)^2."""
+    """RTG form: b_i = sum_j h_ji g_ji / sum_j g_ji^2 minimises the batch's sum_j (h_ji - b g_ji)^2; by
+    default h is weighted by the reward-to-go less its per-step batch mean (the offset), else by the
+    reward-to-go itself (``optimal_offset="none"``)."""
     pol, obs, actions, rewards = _random_linear_case(n=8, T=6, seed=3)
     lp, params = make_log_prob_fn(pol), policy_parameters(pol)
     batch = TrajectoryBatch(obs, actions, rewards, dtype=F64)
-    pg = policy_gradient(lp, params, batch, baseline="optimal", form="reward_to_go", per_trajectory=True)
-    S, H = scores_and_weighted_scores(lp, params, obs, actions, step_weights(batch, "reward_to_go"))
-    b = pg.baseline
-    torch.testing.assert_close(b, (H * S).sum(0) / (S * S).sum(0))
-    for delta in (-1e-3, 1e-3):  # second moment is minimal at b, coordinate-wise
-        assert ((H - (b + delta) * S) ** 2).sum(0).ge(((H - b * S) ** 2).sum(0)).all()
+    G = step_weights(batch, "reward_to_go")
+    for offset, weights in (("none", G), ("mean", G - G.mean(0, keepdim=True))):
+        pg = policy_gradient(lp, params, batch, baseline="optimal", form="reward_to_go", per_trajectory=True,
+                             optimal_offset=offset)
+        S, H = scores_and_weighted_scores(lp, params, obs, actions, weights)
+        b = pg.baseline
+        torch.testing.assert_close(b, (H * S).sum(0) / (S * S).sum(0))
+        torch.testing.assert_close(pg.grad, (H - b * S).mean(0))
+        for delta in (-1e-3, 1e-3):  # second moment is minimal at b, coordinate-wise
+            assert ((H - (b + delta) * S) ** 2).sum(0).ge(((H - b * S) ** 2).sum(0)).all()
     # on top of a state baseline: the same constant fitted to the weights G_k - v(x_k)
     v = torch.randn(8, 6, dtype=F64)
     with_values = TrajectoryBatch(obs, actions, rewards, values=v, dtype=F64)

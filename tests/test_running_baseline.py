@@ -58,7 +58,7 @@ def test_the_first_batch_uses_its_own_estimate_then_the_decayed_history(policy):
     lp, params = policy
     gen = torch.Generator().manual_seed(1)
     batches = [_batch(gen) for _ in range(3)]
-    opts = dict(baseline="optimal", form="reward_to_go", gamma=0.99, state_discount=False)
+    opts = dict(baseline="optimal", form="reward_to_go", gamma=0.99, state_discount=False, optimal_offset="none")
     first = policy_gradient(lp, params, batches[0], optimal_estimate="running", history_decay=0.5, **opts)
     own = policy_gradient(lp, params, batches[0], optimal_estimate="batch", **opts)
     torch.testing.assert_close(first.grad, own.grad)
@@ -241,18 +241,21 @@ def test_pgtrainer_refuses_a_running_baseline_with_several_steps_per_batch():
                   optim_steps_per_batch=2)
 
 
-def test_the_diagnostics_optimal_on_the_running_mean_is_core_optimal_on_those_values():
+def test_the_optimal_baseline_is_fitted_on_top_of_the_running_per_step_mean():
+    """Reward-to-go, no values: b_k + b_i, the per-step running mean (its own history, the optimal
+    history's offset) with the running b_i fitted to what it leaves -- core's default, the same as
+    giving that mean as the batch's values; the plain constant stays reachable (optimal_offset="none")."""
     from pg_ext.diagnostics.signal import SIGNAL_ESTIMATORS
 
     K, sigma = 0.5 * DEAN.optimal_gain(), 0.3
     lp, params = _lqr_policy(K, sigma)
     batches = list(_lqr_batches(K, sigma, 3))
-    name = "mean + optimal (running)"
-    G = estimator_rows(batches, lp, params, gamma=1.0, estimators={name: SIGNAL_ESTIMATORS[name]},
+    names = ("optimal (running)", "constant b_i (running)")
+    G = estimator_rows(batches, lp, params, gamma=1.0, estimators={n: SIGNAL_ESTIMATORS[n] for n in names},
                        history_decay=0.5, warmup=0)
     common = dict(form="reward_to_go", gamma=1.0, state_discount=False, history_decay=0.5)
-    # by hand: the per-step mean of the two earlier batches (decayed), then b_i on top of it
-    means, optimal = None, None
+    # by hand: the per-step mean of the two earlier batches (decayed) as values, then b_i on top of it
+    means, optimal, plain, core = None, None, None, None
     for batch in batches:
         m = policy_gradient(lp, params, batch, baseline="mean", mean_estimate="running", history=means, **common)
         means = m.history
@@ -260,10 +263,56 @@ def test_the_diagnostics_optimal_on_the_running_mean_is_core_optimal_on_those_va
         pg = policy_gradient(lp, params, with_values, baseline="optimal", optimal_estimate="running",
                              history=optimal, **common)
         optimal = pg.history
-    np.testing.assert_allclose(G[name][-1], pg.grad.numpy(), rtol=1e-10)
+        ours = policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="running", history=core,
+                               **common)
+        core = ours.history
+        # the offset's history is the mean's, step for step
+        torch.testing.assert_close(core.offset.numerator, means.numerator, rtol=1e-12, atol=0)
+        constant = policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="running",
+                                   history=plain, optimal_offset="none", **common)
+        plain = constant.history
+        assert plain.offset is None
+    np.testing.assert_allclose(ours.grad.numpy(), pg.grad.numpy(), rtol=1e-10)
+    np.testing.assert_allclose(G["optimal (running)"][-1], pg.grad.numpy(), rtol=1e-10)
+    np.testing.assert_allclose(G["constant b_i (running)"][-1], constant.grad.numpy(), rtol=1e-10)
+    # the offset changes the estimate (this LQR's reward-to-go falls along the episode)
+    assert np.linalg.norm(ours.grad.numpy() - constant.grad.numpy()) > 1e-3 * np.linalg.norm(constant.grad.numpy())
     # the values of the third batch are the first two batches' per-step mean, decayed
     w = [step_weights(b, "reward_to_go", 1.0, False) for b in batches[:2]]
     torch.testing.assert_close(m.baseline[0], (0.5 * w[0].sum(0) + w[1].sum(0)) / (0.5 * 4 + 4))
+
+
+def test_the_optimal_baseline_on_the_batch_mean_and_its_history_round_trip():
+    """With the batch estimate the offset is the batch's own per-step mean; the whole form and a
+    batch with values keep the plain constant; a history with its offset survives cpu() and a TorchRL
+    extra state, and one saved without an offset loads as one that starts it afresh."""
+    from pg_ext.core.score import BaselineHistory, mean_baseline_weights
+
+    K, sigma = 0.5 * DEAN.optimal_gain(), 0.3
+    lp, params = _lqr_policy(K, sigma)
+    batch = next(iter(_lqr_batches(K, sigma, 1)))
+    common = dict(form="reward_to_go", gamma=1.0, state_discount=False)
+    ours = policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="batch", **common)
+    mean = mean_baseline_weights(step_weights(batch, "reward_to_go", 1.0, False), batch.step_mask())
+    by_hand = policy_gradient(lp, params, TrajectoryBatch(batch.obs, batch.actions, batch.rewards,
+                                                          values=step_weights(batch, "reward_to_go", 1.0, False) - mean,
+                                                          dtype=torch.float64),
+                              baseline="optimal", optimal_estimate="batch", **common)
+    np.testing.assert_allclose(ours.grad.numpy(), by_hand.grad.numpy(), rtol=1e-10)
+    whole = [policy_gradient(lp, params, batch, baseline="optimal", form="whole", optimal_offset=o).grad
+             for o in ("mean", "none")]
+    torch.testing.assert_close(whole[0], whole[1], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="unknown optimal_offset 'mea'"):
+        policy_gradient(lp, params, batch, baseline="optimal", optimal_offset="mea", **common)
+
+    h = policy_gradient(lp, params, batch, baseline="optimal", optimal_estimate="running", history_decay=0.9,
+                        **common).history
+    for copy in (h.cpu(), BaselineHistory.from_state(h.as_state())):
+        for a, b in ((copy.numerator, h.numerator), (copy.offset.numerator, h.offset.numerator),
+                     (copy.offset.denominator, h.offset.denominator)):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    old = BaselineHistory.from_state({"numerator": h.numerator, "denominator": h.denominator})
+    assert old.offset is None and BaselineHistory.from_state(None) is None
 
 
 def test_the_per_step_optimal_baseline_against_a_hand_loop(policy):

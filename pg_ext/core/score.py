@@ -42,6 +42,7 @@ __all__ = [
     "BASELINES",
     "BASELINE_ESTIMATES",
     "FORMS",
+    "OPTIMAL_OFFSETS",
     "BaselineHistory",
     "LinearGaussianPolicy",
     "ParamLayout",
@@ -53,6 +54,7 @@ __all__ = [
     "optimal_baseline_leave_one_out",
     "optimal_baseline_moments",
     "optimal_baseline_of_history",
+    "optimal_offset_weights",
     "per_step_optimal_gradient",
     "policy_gradient",
     "policy_parameters",
@@ -432,17 +434,38 @@ class BaselineHistory:
 
     numerator: torch.Tensor
     denominator: torch.Tensor
+    # the optimal baseline's per-step offset (the running mean it is fitted on top of, see
+    # :func:`policy_gradient`): that mean's own history; None for the mean baseline's history
+    offset: BaselineHistory | None = None
 
     @classmethod
     def of(cls, numerator: torch.Tensor, denominator: torch.Tensor, previous: BaselineHistory | None,
-           decay: float) -> BaselineHistory:
+           decay: float, offset: BaselineHistory | None = None) -> BaselineHistory:
         """The history after one batch: its sums, plus ``decay`` times ``previous`` if any (on the
-        sums' device and dtype; time axes padded to the longer)."""
+        sums' device and dtype; time axes padded to the longer); ``offset`` the offset's history after it."""
         numerator, denominator = numerator.detach(), denominator.detach()
         if previous is None:
-            return cls(numerator, denominator)
+            return cls(numerator, denominator, offset)
         return cls(_padded_sum(decay * previous.numerator.to(numerator), numerator),
-                   _padded_sum(decay * previous.denominator.to(denominator), denominator))
+                   _padded_sum(decay * previous.denominator.to(denominator), denominator), offset)
+
+    def cpu(self) -> BaselineHistory:
+        """The same history on the CPU (what a saved model keeps, so that it loads on any device)."""
+        return BaselineHistory(self.numerator.cpu(), self.denominator.cpu(),
+                               None if self.offset is None else self.offset.cpu())
+
+    def as_state(self) -> dict:
+        """Plain tensors in a dict (a TorchRL loss's extra state); :meth:`from_state` reads it back."""
+        return {"numerator": self.numerator, "denominator": self.denominator,
+                "offset": None if self.offset is None else self.offset.as_state()}
+
+    @classmethod
+    def from_state(cls, state: dict | None) -> BaselineHistory | None:
+        """The history of :meth:`as_state`'s dict; None for None (a state without ``offset``, saved
+        before the offset existed, gives a history without one: the offset starts afresh)."""
+        if state is None:
+            return None
+        return cls(state["numerator"], state["denominator"], cls.from_state(state.get("offset")))
 
 
 def _padded_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -549,6 +572,33 @@ def optimal_baseline_leave_one_out(weighted: torch.Tensor, scores: torch.Tensor)
     return _safe_div(num, den, _others_ok(den, gg, -2))
 
 
+OPTIMAL_OFFSETS = ("mean", "none")
+
+
+def optimal_offset_weights(weights: torch.Tensor, mask: torch.Tensor, estimate: str,
+                           history: BaselineHistory | None, decay: float | None
+                           ) -> tuple[torch.Tensor, BaselineHistory | None]:
+    """The reward-to-go weights less their per-step mean, the offset the optimal constant b_i is fitted on.
+
+    In the reward-to-go form one constant per parameter cannot follow the reward-to-go's decay
+    along an episode. Fitting b_i to what the per-step mean b_k of example 1 leaves gives the
+    baseline b_k + b_i: by (8.10), with the true moments, its variance is at most the mean
+    baseline's (b_i = 0 is one of the constants it minimises over). ``estimate`` ``"batch"`` or
+    ``"running"`` (the mean of :func:`mean_baseline_weights`; ``history`` the mean's own, the
+    optimal history's ``offset``). Returns the residual weights ``(n, T)`` and, for
+    ``"running"``, the mean's history including this batch (else None).
+
+    Measured (``python -m benchmarks.gradients --suite``, issue #20): at the suite's 4
+    trajectories per batch the plain running b_i keeps 0.17x the batch mean's signal fraction
+    on Swimmer after 100k steps; on top of the running mean it keeps 1.26x.
+    """
+    residual = mean_baseline_weights(weights, mask, estimate, history=history)
+    if estimate != "running":
+        return residual, None
+    m = mask.to(weights.dtype)
+    return residual, BaselineHistory.of((weights * m).sum(0), m.sum(0), history, decay)
+
+
 def step_scores(log_prob_fn, params, batch: TrajectoryBatch) -> torch.Tensor:
     """psi_k = grad log u_theta(u_k | x_k) per trajectory and step, ``(n, T, p)``, zero on padding."""
     def one(p, o, a):
@@ -626,7 +676,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         optimal_estimate: str = "batch", mean_estimate: str = "batch",
         reference: TrajectoryBatch | None = None, state_discount: bool = True,
         per_trajectory: bool = False, history: BaselineHistory | None = None,
-        history_decay: float | None = None) -> PolicyGradient:
+        history_decay: float | None = None, optimal_offset: str = "mean") -> PolicyGradient:
     """Likelihood-ratio policy gradient (8.8) / (8.11) with a baseline (8.3.1, 8.5.1).
 
     grad J ~ (1/n) sum_j sum_k grad log u_theta(u_k^j | x_k^j) (w_k^j - b), with w the
@@ -643,7 +693,11 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
       h_i = sum_k w_k grad_i log u_theta(u_k | x_k), i.e. b_i = E[h_i g_i] / E[g_i^2]. A
       constant cannot follow the reward-to-go's decay along a finite episode, so on its own
       it is weak there; given ``batch.values`` it is fitted on top of the state baseline
-      (w_k = reward-to-go - v(x_k)), which combines both. ``optimal_estimate``:
+      (w_k = reward-to-go - v(x_k)), which combines both; without values, and with
+      ``optimal_offset="mean"`` (the default) and a ``"batch"`` or ``"running"`` estimate, it
+      is fitted on top of the per-step mean of example 1 estimated the same way
+      (:func:`optimal_offset_weights`: b_k + b_i, never worse than the mean with true
+      moments; ``"none"``: the plain constant). ``optimal_estimate``:
       ``"batch"`` (b from the same batch: O(1/n) bias), ``"leave_one_out"`` (b for
       trajectory j from the others: unbiased) or ``"independent"`` (b from ``reference``,
       a separate batch, with its own ``values`` if any: unbiased) or ``"running"`` (b from
@@ -662,6 +716,8 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
     second cotangent, see :func:`scores_and_weighted_scores`).
     """
     check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
+    if optimal_offset not in OPTIMAL_OFFSETS:
+        raise ValueError(f"unknown optimal_offset {optimal_offset!r}; known: {OPTIMAL_OFFSETS}")
     if baseline in ("value", "optimal") and batch.values is not None and form != "reward_to_go":
         raise ValueError(f"baseline={baseline!r} with batch.values subtracts v(x_k) from the reward-to-go; "
                          "use form='reward_to_go'")
@@ -695,6 +751,11 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         w = w - _discounted_values(batch, gamma, state_discount)
 
     if baseline == "optimal":
+        offset_history = None
+        if (form == "reward_to_go" and batch.values is None and optimal_offset == "mean"
+                and optimal_estimate in ("batch", "running")):
+            w, offset_history = optimal_offset_weights(w, mask, optimal_estimate,
+                                                       None if history is None else history.offset, history_decay)
         if form == "whole":
             S = trajectory_scores(log_prob_fn, params, batch.obs, batch.actions, batch.mask)
             H = discounted_return(batch.rewards, gamma)[:, None] * S  # h = R(tau) g(tau)
@@ -704,7 +765,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         if optimal_estimate == "running":
             _check_history(history, layout.size, "optimal")
             b = optimal_baseline(H, S) if history is None else optimal_baseline_of_history(history, H)
-            new_history = BaselineHistory.of(*optimal_baseline_moments(H, S), history, history_decay)
+            new_history = BaselineHistory.of(*optimal_baseline_moments(H, S), history, history_decay, offset_history)
         elif optimal_estimate == "batch":
             b = optimal_baseline(H, S)
         elif optimal_estimate == "leave_one_out":

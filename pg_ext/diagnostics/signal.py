@@ -30,7 +30,6 @@ batches in order and drops the first ``warmup`` batches of every estimator alike
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -53,12 +52,13 @@ __all__ = [
 SIGNAL_ESTIMATORS: dict[str, dict] = {
     "mean (batch)": {"baseline": "mean", "mean_estimate": "batch"},
     "mean (running)": {"baseline": "mean", "mean_estimate": "running"},
+    # b_i on top of the per-step mean estimated alike (core's optimal_offset="mean", PG's baseline="optimal")
     "optimal (batch)": {"baseline": "optimal", "optimal_estimate": "batch"},
-    "optimal (leave-one-out)": {"baseline": "optimal", "optimal_estimate": "leave_one_out"},
     "optimal (running)": {"baseline": "optimal", "optimal_estimate": "running"},
-    # b_i fitted to what the per-step running mean leaves: that mean as a time-only v(x_k)
-    # (the finite-horizon value depends on the time to go), the optimal constant on top (8.10)
-    "mean + optimal (running)": {"baseline": "optimal", "optimal_estimate": "running", "on_running_mean": True},
+    "optimal (leave-one-out)": {"baseline": "optimal", "optimal_estimate": "leave_one_out"},
+    # the plain per-parameter constant of example 2, no per-step offset (PG's "optimal" until this issue)
+    "constant b_i (batch)": {"baseline": "optimal", "optimal_estimate": "batch", "optimal_offset": "none"},
+    "constant b_i (running)": {"baseline": "optimal", "optimal_estimate": "running", "optimal_offset": "none"},
     # example 2 term by term: b_ik = E[psi_ik^2 w_k] / E[psi_ik^2] per parameter i and step k, the
     # per-step mean a special case (b_ik = b_k); diagnostics only (core's :func:`~pg_ext.core.score.per_step_optimal_gradient`)
     "optimal per step (running)": {"per_step_optimal": True},
@@ -143,7 +143,6 @@ def estimator_rows(batches: Iterable[TrajectoryBatch], log_prob_fn, params, *, g
     no or little history there).
     """
     histories: dict[str, BaselineHistory | None] = dict.fromkeys(estimators)
-    mean_histories: dict[str, BaselineHistory | None] = dict.fromkeys(estimators)
     rows: dict[str, list[np.ndarray]] = {name: [] for name in estimators}
     common = dict(form="reward_to_go", gamma=gamma, state_discount=state_discount, history_decay=history_decay)
     for index, batch in enumerate(batches):
@@ -156,14 +155,7 @@ def estimator_rows(batches: Iterable[TrajectoryBatch], log_prob_fn, params, *, g
                 if index >= warmup:
                     rows[name].append(g.detach().double().cpu().numpy())
                 continue
-            this = batch
-            if options.pop("on_running_mean", False):
-                # the running per-step mean (earlier batches only) as the batch's values
-                mean = policy_gradient(log_prob_fn, params, batch, baseline="mean", mean_estimate="running",
-                                       history=mean_histories[name], **common)
-                this = dataclasses.replace(batch, values=mean.baseline, dtype=batch.obs.dtype)
-                mean_histories[name] = mean.history
-            pg = policy_gradient(log_prob_fn, params, this, history=histories[name], **common, **options)
+            pg = policy_gradient(log_prob_fn, params, batch, history=histories[name], **common, **options)
             histories[name] = pg.history
             if index >= warmup:
                 rows[name].append(pg.grad.detach().double().cpu().numpy())

@@ -50,7 +50,8 @@ class PG(EpisodicOnPolicyAlgorithm):
 
     and the baseline b of 8.3.1: ``"none"``; ``"mean"``, the batch mean return (example 1);
     ``"optimal"``, the per-parameter b_i = E[g_i(tau)^2 R(tau)] / E[g_i(tau)^2] (example 2;
-    its control-variate analogue for reward-to-go); ``"value"``, a fitted v(x) (8.16),
+    its control-variate analogue for reward-to-go, fitted there on top of the per-step mean
+    baseline, b_k + b_i, :func:`~pg_ext.core.score.optimal_offset_weights`); ``"value"``, a fitted v(x) (8.16),
     fitted after each update by SGD on the TD loss (8.16), warm-started, ``"reward_to_go"``
     only. The values used in an update come from the critic *before* it sees that
     update's episodes, which keeps the baseline independent of them.
@@ -185,7 +186,7 @@ class PG(EpisodicOnPolicyAlgorithm):
         # the running baseline's sums including this update's episodes, saved with the model's
         # data (on the CPU, so that a file loads on any device; core moves them where it reads them)
         h = pg.history
-        self.baseline_history = None if h is None else BaselineHistory(h.numerator.cpu(), h.denominator.cpu())
+        self.baseline_history = None if h is None else h.cpu()
         real = batch.step_mask() > 0
         info = self._ascent_step(pg.grad, pg.layout, batch.obs[real])
         info.update(n_episodes=batch.n, batch_steps=int(real.sum()))

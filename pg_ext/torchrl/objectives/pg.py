@@ -84,7 +84,8 @@ class PGLoss(_ChapterLoss):
     :class:`~pg_ext.sb3.PG` (SB3's names in :data:`~pg_ext.core.configs.PG_TORCHRL_NAMES`).
 
     Keyword Args:
-        baseline (str): ``"optimal"`` (default; b_i = E[g_i^2 R] / E[g_i^2], 8.3.1 example 2),
+        baseline (str): ``"optimal"`` (default; b_i = E[g_i^2 R] / E[g_i^2], 8.3.1 example 2; with
+            ``"reward_to_go"`` and no critic, fitted on top of the per-step mean, b_k + b_i),
             ``"mean"`` (the batch mean return, example 1), ``"none"`` or ``"value"`` (v(x_k), 8.17).
         form (str): ``"reward_to_go"`` (default; (8.11) with the single-trajectory q estimate
             (8.12)) or ``"whole"`` (R(tau) weights every step, (8.8)); SB3 PG's ``returns``
@@ -163,11 +164,10 @@ class PGLoss(_ChapterLoss):
 
     def get_extra_state(self) -> dict:
         h = self.baseline_history
-        return {"baseline_history": None if h is None else {"numerator": h.numerator, "denominator": h.denominator}}
+        return {"baseline_history": None if h is None else h.as_state()}
 
     def set_extra_state(self, state: dict) -> None:
-        h = state.get("baseline_history")
-        self.baseline_history = None if h is None else BaselineHistory(h["numerator"], h["denominator"])
+        self.baseline_history = BaselineHistory.from_state(state.get("baseline_history"))
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
