@@ -165,17 +165,21 @@ def _iqm_or_single(values: list[float]) -> tuple[float, float, float]:
     return _iqm_with_ci(scores) if len(values) > 1 else (float(scores[0, 0]),) * 3
 
 
+def _table_head(title: str, *columns: str) -> list[str]:
+    """A markdown table's first lines: ``### title``, a blank line, the header and its alignment row
+    (a column written ``">name"`` is right-aligned, for numbers)."""
+    names = [column.removeprefix(">") for column in columns]
+    rule = ["---:" if column.startswith(">") else "---" for column in columns]
+    return [f"### {title}", "", "| " + " | ".join(names) + " |", "|" + "|".join(rule) + "|"]
+
+
 def task_table(task: str, by_algo: dict[str, list[dict[str, Any]]]) -> str:
     spec = get_task(task)
     thr = spec.reward_threshold
     common = equal_steps(by_algo)
-    lines = [
-        f"### {task}" + (f" (threshold {thr:g})" if thr is not None else ""),
-        "",
-        f"| algorithm | seeds | final return, IQM [95% CI] | at {common:,} steps, IQM | steps to threshold | "
-        "env steps | wall s | env steps/s |",
-        "|---|---:|---|---:|---:|---:|---:|---:|",
-    ]
+    lines = _table_head(task + (f" (threshold {thr:g})" if thr is not None else ""),
+                        "algorithm", ">seeds", "final return, IQM [95% CI]", f">at {common:,} steps, IQM",
+                        ">steps to threshold", ">env steps", ">wall s", ">env steps/s")
     rows = []
     for algo, recs in by_algo.items():
         iqm, lo, hi = _iqm_or_single([r["final_return"] for r in recs])
@@ -227,13 +231,10 @@ def aggregate_table(grouped) -> str:
     scores = normalised_scores(grouped)
     if not scores:
         return ""
-    lines = [
-        ("### Across tasks (final return at each algorithm's own budget, normalised: 0 = random actions, "
-         "1 = the best mean on the task; the first n seeds, n the fewest any task has)"),
-        "",
-        "| algorithm | tasks | IQM [95% CI] |",
-        "|---|---:|---|",
-    ]
+    lines = _table_head(
+        "Across tasks (final return at each algorithm's own budget, normalised: 0 = random actions, "
+        "1 = the best mean on the task; the first n seeds, n the fewest any task has)",
+        "algorithm", ">tasks", "IQM [95% CI]")
     rows = []
     for algo, mat in scores.items():
         iqm, lo, hi = _iqm_with_ci(mat) if mat.shape[0] > 1 else (float(np.mean(mat)),) * 3
@@ -278,12 +279,12 @@ def _p_text(ours: list[float], theirs: list[float]) -> str:
 def comparison_table(grouped) -> str:
     """Per task: the best of ours and the best built-in at equal env steps (CI verdict and rliable's
     probability of improvement), and ours at its own budget."""
-    lines = ["### Ours against the built-ins at equal env steps (best of each side per task, of those with 2+ "
-             "seeds where any have them; IQM [95% CI] (seeds); P(ours > built-in): the probability that a run "
-             "of ours beats a run of theirs, [95% CI])", "",
-             "| task | steps | best built-in | best of ours | verdict | P(ours > built-in) | "
-             "best of ours at its budget |",
-             "|---|---:|---|---|---|---|---|"]
+    lines = _table_head(
+        "Ours against the built-ins at equal env steps (best of each side per task, of those with 2+ seeds "
+        "where any have them; IQM [95% CI] (seeds); P(ours > built-in): the probability that a run of ours "
+        "beats a run of theirs, [95% CI])",
+        "task", ">steps", "best built-in", "best of ours", "verdict", "P(ours > built-in)",
+        "best of ours at its budget")
     fmt = "{} {:.1f} [{:.1f}, {:.1f}] ({})".format
     for task in sorted(grouped):
         by_algo = grouped[task]
@@ -306,12 +307,12 @@ def ablation_table(grouped) -> str:
     """Per task, each ablation row (``sb3/QVAC[critic_target=lambda]``, :func:`benchmarks.config.split_variant`)
     against its base algorithm's row at the same budget: final return and at the task's equal steps, each
     IQM [95% CI] (seeds), and P(ablation > base) on the final return."""
-    lines = ["### Ablations against their base algorithm (same task and budget; IQM [95% CI] (seeds); "
-             "P(ablation > base): the probability that a run of the ablation beats a run of the base, on the "
-             "final return, [95% CI])", "",
-             "| task | base | changed | base final | ablation final | P(ablation > base) | equal steps | "
-             "base there | ablation there |",
-             "|---|---|---|---|---|---|---:|---|---|"]
+    lines = _table_head(
+        "Ablations against their base algorithm (same task and budget; IQM [95% CI] (seeds); "
+        "P(ablation > base): the probability that a run of the ablation beats a run of the base, on the "
+        "final return, [95% CI])",
+        "task", "base", "changed", "base final", "ablation final", "P(ablation > base)", ">equal steps",
+        "base there", "ablation there")
     fmt = "{:.1f} [{:.1f}, {:.1f}] ({})".format
     for task in sorted(grouped):
         by_algo = grouped[task]
@@ -357,11 +358,11 @@ def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | Non
 
 def separation_table(grouped) -> str:
     """Per task: does the leader's interval clear random's and the last's (:func:`separation`)?"""
-    lines = ["### Does the ranking separate? (final return at each algorithm's own budget, IQM [95% CI]; "
-             "separated: the leader's interval is clear of random actions' and of the last learning "
-             "algorithm's; the runner-up's beside it, for how far the top of the ranking is settled)", "",
-             "| task | leader | random actions | last | separated | runner-up | leader clear of it |",
-             "|---|---|---|---|---|---|---|"]
+    lines = _table_head(
+        "Does the ranking separate? (final return at each algorithm's own budget, IQM [95% CI]; "
+        "separated: the leader's interval is clear of random actions' and of the last learning "
+        "algorithm's; the runner-up's beside it, for how far the top of the ranking is settled)",
+        "task", "leader", "random actions", "last", "separated", "runner-up", "leader clear of it")
     fmt = "{} {:.1f} [{:.1f}, {:.1f}]".format
     yes = {True: "yes", False: "no"}.get
     for task in sorted(grouped):
@@ -399,12 +400,12 @@ def equal_seconds(by_algo: dict[str, list[dict[str, Any]]], reference: list[str]
 
 def wall_clock_table(grouped) -> str:
     """Per task: the best of ours and the best built-in at equal learning seconds (:func:`equal_seconds`)."""
-    lines = ["### Ours against the built-ins at equal learning time (each task at its shortest built-in run's "
-             "learning seconds; each run's returns at its mean rate of learning seconds per env step, as "
-             "recorded; evaluation excluded; runs that ended sooner are read at their end and marked \"(k of n) "
-             "ended by N s\": they learned for less time; IQM [95% CI] (seeds))", "",
-             "| task | learning s | best built-in | best of ours | verdict | P(ours > built-in) |",
-             "|---|---:|---|---|---|---|"]
+    lines = _table_head(
+        "Ours against the built-ins at equal learning time (each task at its shortest built-in run's "
+        "learning seconds; each run's returns at its mean rate of learning seconds per env step, as "
+        "recorded; evaluation excluded; runs that ended sooner are read at their end and marked \"(k of n) "
+        "ended by N s\": they learned for less time; IQM [95% CI] (seeds))",
+        "task", ">learning s", "best built-in", "best of ours", "verdict", "P(ours > built-in)")
 
     def cell(by_algo, best, seconds) -> str:
         name, seeds, (iqm, lo, hi) = best
