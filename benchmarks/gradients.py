@@ -5,6 +5,8 @@
     python -m benchmarks.gradients --docs           # also refresh docs/gradients_lqr.png (the README's)
     python -m benchmarks.gradients --suite          # only part 3, the suite's batch size (~12 min)
     python -m benchmarks.gradients --suite --docs   # ... and refresh docs/gradients_suite.png
+    python -m benchmarks.gradients --out-dir benchmarks/results/gradients --suite-readme README.md
+                                                    # its table into the README (from the .json, no run)
 
 The measurements of arXiv 1811.02553 ("Are Deep Policy Gradient Algorithms Truly Policy
 Gradient Algorithms?"), for the methods of ``pg_ext.diagnostics.METHODS`` at equal cost
@@ -208,6 +210,25 @@ def format_suite_cell(cell: dict) -> str:
     return "\n".join(lines)
 
 
+SUITE_README_START = "<!-- gradients-suite:start (written by python -m benchmarks.gradients --suite-readme) -->"
+SUITE_README_END = "<!-- gradients-suite:end -->"
+
+
+def suite_table(cells: list[dict]) -> str:
+    """The suite cells as one markdown table: a row per baseline estimate, a column per task and checkpoint,
+    each cell the signal fraction ± its 95% half-width and, in brackets, the paired ratio to the batch mean's."""
+    head = [f"{c['task'].split('/')[-1]}, {c['train_steps']:,} steps" for c in cells]
+    lines = ["| baseline (estimate) | " + " | ".join(head) + " |", "|---|" + "---:|" * len(cells)]
+    for i, row in enumerate(cells[0]["rows"]):
+        values = []
+        for cell in cells:
+            r = cell["rows"][i]
+            ratio = "n/a" if r["ratio"] is None else f"{r['ratio']:.2f} ± {r['ratio_ci']:.2f}"
+            values.append(f"{r['fraction']:.4f} ± {r['fraction_ci']:.4f} ({ratio})")
+        lines.append(f"| {row['estimator']} | " + " | ".join(values) + " |")
+    return "\n".join(lines)
+
+
 def plot_suite(cells: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -272,6 +293,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-warmup", type=int, default=10, help="batches dropped first (running histories)")
     parser.add_argument("--suite-decay", type=float, default=None, help="the running baseline's decay "
                         "(default: PG's baseline_decay)")
+    parser.add_argument("--suite-readme", metavar="README",
+                        help="write the table of <out-dir>/gradients_suite.json into this README's "
+                             "gradients-suite section (no run), then exit")
     parser.add_argument("--out-dir", default="results/gradients")
     parser.add_argument("--docs", action="store_true",
                         help=f"copy the lqr/dean plot to {DOCS_FIGURE} (with --suite: the suite's to {DOCS_SUITE_FIGURE})")
@@ -280,6 +304,15 @@ def main(argv=None) -> dict:
     np.set_printoptions(precision=3, suppress=True)
 
     result = {}
+    if args.suite_readme:
+        from .report import write_into_readme
+
+        json_path = Path(args.out_dir) / "gradients_suite.json"
+        write_into_readme(Path(args.suite_readme), suite_table(json.loads(json_path.read_text())),
+                          f"python -m benchmarks.gradients --out-dir {args.out_dir} --suite-readme {args.suite_readme}",
+                          start=SUITE_README_START, end=SUITE_README_END)
+        print(f"wrote the table of {json_path} into {args.suite_readme}")
+        return result
     if args.suite:
         if args.suite_decay is None:
             from pg_ext.core.configs import PG_DEFAULTS

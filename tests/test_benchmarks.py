@@ -648,3 +648,25 @@ def test_throughput_rounds_take_every_measurement_in_turn():
     rates = interleaved_rates(measures, rounds=3)
     assert order == ["limit", "workers"] * 3
     assert rates == {"limit": [11.0, 13.0, 15.0], "workers": [22.0, 24.0, 26.0], "ray": []}
+
+
+def test_the_gradients_suite_table_goes_into_the_readme_from_its_json(tmp_path):
+    """``python -m benchmarks.gradients --suite-readme``: one row per estimate, one column per cell, the
+    ratio "n/a" where the reference had no signal; written between the README's markers, the rest kept."""
+    from benchmarks import gradients
+
+    def row(name, fraction, ratio):
+        return {"estimator": name, "fraction": fraction, "fraction_ci": 0.001, "ratio": ratio,
+                "ratio_ci": None if ratio is None else 0.05}
+
+    cells = [{"task": "mujoco/Swimmer-v5", "train_steps": steps, "rows": [row("mean (batch)", 0.5, ratio),
+                                                                         row("optimal (running)", 0.6, ratio)]}
+             for steps, ratio in ((0, 1.0), (100_000, None))]
+    (tmp_path / "gradients_suite.json").write_text(json.dumps(cells))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"before\n{gradients.SUITE_README_START}\nold table\n{gradients.SUITE_README_END}\nafter\n")
+    gradients.main(["--out-dir", str(tmp_path), "--suite-readme", str(readme)])
+    text = readme.read_text()
+    assert "old table" not in text and text.startswith("before\n") and text.endswith("after\n")
+    assert "| baseline (estimate) | Swimmer-v5, 0 steps | Swimmer-v5, 100,000 steps |" in text
+    assert "| optimal (running) | 0.6000 ± 0.0010 (1.00 ± 0.05) | 0.6000 ± 0.0010 (n/a) |" in text
