@@ -217,6 +217,11 @@ SUITE_README_END = "<!-- gradients-suite:end -->"
 def suite_table(cells: list[dict]) -> str:
     """The suite cells as one markdown table: a row per baseline estimate, a column per task and checkpoint,
     each cell the signal fraction ± its 95% half-width and, in brackets, the paired ratio to the batch mean's."""
+    names = [r["estimator"] for r in cells[0]["rows"]]
+    for cell in cells:
+        if [r["estimator"] for r in cell["rows"]] != names:
+            raise ValueError(f"the cells measured different estimators: {names} and "
+                             f"{[r['estimator'] for r in cell['rows']]}")
     head = [f"{c['task'].split('/')[-1]}, {c['train_steps']:,} steps" for c in cells]
     lines = ["| baseline (estimate) | " + " | ".join(head) + " |", "|---|" + "---:|" * len(cells)]
     for i, row in enumerate(cells[0]["rows"]):

@@ -219,6 +219,10 @@ def test_torchrl_pgloss_keeps_the_history_in_its_state_dict_and_matches_sb3():
     assert fresh.baseline_history is None
     fresh.load_state_dict(loss.state_dict())
     torch.testing.assert_close(fresh.baseline_history.numerator, loss.baseline_history.numerator)
+    # with the per-step mean it is fitted on (the default reward-to-go optimal baseline)
+    for a, b in ((fresh.baseline_history.offset.numerator, loss.baseline_history.offset.numerator),
+                 (fresh.baseline_history.offset.denominator, loss.baseline_history.offset.denominator)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
     # a state_dict saved before the running baseline existed loads strictly, with no history
     old = {k: v for k, v in loss.state_dict().items() if not k.endswith("_extra_state")}
     fresh.load_state_dict(old)
@@ -356,3 +360,31 @@ def test_the_per_step_optimal_baseline_against_a_hand_loop(policy):
     g_mean_like, _ = per_step_optimal_gradient(lp, params, second, gamma=0.99, state_discount=False, history=flat,
                                                decay=0.9)
     torch.testing.assert_close(g_mean_like, mean.grad)
+
+
+def test_a_history_made_without_the_offset_starts_afresh_with_a_warning():
+    """A running optimal history without the per-step mean's (an older save, or optimal_offset="none")
+    holds sums of the raw reward-to-go: the offset estimate does not use it, but restarts from the batch
+    (and the other way round); the leave-one-out estimate keeps the plain constant; the result's
+    ``offset`` is the per-step mean the constant sits on."""
+    from pg_ext.core.score import mean_baseline_weights
+
+    K, sigma = 0.5 * DEAN.optimal_gain(), 0.3
+    lp, params = _lqr_policy(K, sigma)
+    first, second = list(_lqr_batches(K, sigma, 2))
+    common = dict(baseline="optimal", form="reward_to_go", gamma=1.0, state_discount=False, history_decay=0.9,
+                  optimal_estimate="running")
+    plain = policy_gradient(lp, params, first, optimal_offset="none", **common).history
+    fresh = policy_gradient(lp, params, second, **common)
+    with pytest.warns(UserWarning, match="made without the per-step mean offset"):
+        restarted = policy_gradient(lp, params, second, history=plain, **common)
+    torch.testing.assert_close(restarted.grad, fresh.grad, rtol=0, atol=0)
+    centred = policy_gradient(lp, params, first, **common).history
+    with pytest.warns(UserWarning, match="made with the per-step mean offset"):
+        policy_gradient(lp, params, second, history=centred, optimal_offset="none", **common)
+    w = step_weights(second, "reward_to_go", 1.0, False)
+    torch.testing.assert_close(fresh.offset, w - mean_baseline_weights(w, second.step_mask()))
+    loo = {o: policy_gradient(lp, params, second, baseline="optimal", form="reward_to_go", gamma=1.0,
+                              state_discount=False, optimal_estimate="leave_one_out", optimal_offset=o).grad
+           for o in ("mean", "none")}
+    torch.testing.assert_close(loo["mean"], loo["none"], rtol=0, atol=0)

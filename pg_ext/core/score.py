@@ -27,6 +27,8 @@ writes ``-grad`` into ``.grad`` so a standard (descending) torch optimizer climb
 
 from __future__ import annotations
 
+import warnings
+
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from collections.abc import Callable, Mapping, Sequence
@@ -54,6 +56,7 @@ __all__ = [
     "optimal_baseline_leave_one_out",
     "optimal_baseline_moments",
     "optimal_baseline_of_history",
+    "optimal_history_for",
     "optimal_offset_weights",
     "per_step_optimal_gradient",
     "policy_gradient",
@@ -423,7 +426,9 @@ class BaselineHistory:
     sum_j g_i(tau^j)^2 (shape ``(p,)``); b_i is their ratio, E[h_i g_i] / E[g_i^2] estimated
     from every earlier batch instead of from the current one's few trajectories. For the mean
     baseline (example 1) they are, per step k, the decayed sums of the weights w_k and of the
-    trajectories alive at k (shape ``(T,)``, the longest horizon seen).
+    trajectories alive at k (shape ``(T,)``, the longest horizon seen). An optimal history fitted on
+    top of the per-step mean (reward-to-go, :func:`optimal_offset_weights`) sums the centred weights'
+    h_i and carries that mean's own history as ``offset``.
 
     Why: the chapter's theorem holds for the true b_i. Estimated from the same 4 trajectories it
     is applied to, b_i's own noise costs more than the optimal constant saves (measured:
@@ -462,7 +467,8 @@ class BaselineHistory:
     @classmethod
     def from_state(cls, state: dict | None) -> BaselineHistory | None:
         """The history of :meth:`as_state`'s dict; None for None (a state without ``offset``, saved
-        before the offset existed, gives a history without one: the offset starts afresh)."""
+        before the offset existed, gives a history without one, which :func:`policy_gradient` does
+        not mix with the offset's: see :func:`optimal_history_for`)."""
         if state is None:
             return None
         return cls(state["numerator"], state["denominator"], cls.from_state(state.get("offset")))
@@ -589,14 +595,28 @@ def optimal_offset_weights(weights: torch.Tensor, mask: torch.Tensor, estimate: 
     ``"running"``, the mean's history including this batch (else None).
 
     Measured (``python -m benchmarks.gradients --suite``, issue #20): at the suite's 4
-    trajectories per batch the plain running b_i keeps 0.17x the batch mean's signal fraction
-    on Swimmer after 100k steps; on top of the running mean it keeps 1.26x.
+    trajectories per batch, on Swimmer after 100k steps of PG's training, the plain running b_i
+    keeps no signal at all, while on top of the running mean it is level with the mean.
     """
     residual = mean_baseline_weights(weights, mask, estimate, history=history)
     if estimate != "running":
         return residual, None
     m = mask.to(weights.dtype)
     return residual, BaselineHistory.of((weights * m).sum(0), m.sum(0), history, decay)
+
+
+def optimal_history_for(history: BaselineHistory | None, with_offset: bool) -> BaselineHistory | None:
+    """``history`` if its sums were made the way this call makes them (on top of the per-step mean,
+    or not: ``with_offset``), else None with a warning, so the running b_i starts afresh from this
+    batch. A history without an offset (saved before the offset existed, or under
+    ``optimal_offset="none"``) holds sums of the raw reward-to-go; applied to the centred weights
+    it would subtract the mean a second time, fading only over ~1 / (1 - decay) updates."""
+    if history is None or (history.offset is not None) == with_offset:
+        return history
+    warnings.warn("the optimal baseline's running history was made " + ("without" if with_offset else "with")
+                  + " the per-step mean offset (saved before it existed, or under the other optimal_offset); "
+                  "it does not fit this estimate and starts afresh from this batch", stacklevel=3)
+    return None
 
 
 def step_scores(log_prob_fn, params, batch: TrajectoryBatch) -> torch.Tensor:
@@ -642,7 +662,9 @@ class PolicyGradient:
 
     ``grad`` (p,) flat, in ``layout`` order; ``per_trajectory`` (n, p) the summands whose
     mean is ``grad`` (when computed); ``baseline`` the baseline used: (p,) or (n, p) for
-    ``"optimal"``, (n, T) per-step for ``"mean"``/``"value"``, ``None`` for ``"none"``;
+    ``"optimal"`` (its constant b_i), (n, T) per-step for ``"mean"``/``"value"``, ``None`` for
+    ``"none"``; ``offset`` the per-step baseline ``(n, T)`` that ``"optimal"``'s b_i is fitted
+    on top of (the per-step mean, or the values), else None;
     ``history`` the baseline's history including this batch, for the next call (estimate
     ``"running"`` only).
     """
@@ -652,6 +674,7 @@ class PolicyGradient:
     per_trajectory: torch.Tensor | None = None
     baseline: torch.Tensor | None = None
     history: BaselineHistory | None = None
+    offset: torch.Tensor | None = None
 
     def as_dict(self) -> OrderedDict[str, torch.Tensor]:
         """``grad`` as named tensors shaped like the policy's parameters."""
@@ -697,7 +720,8 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
       ``optimal_offset="mean"`` (the default) and a ``"batch"`` or ``"running"`` estimate, it
       is fitted on top of the per-step mean of example 1 estimated the same way
       (:func:`optimal_offset_weights`: b_k + b_i, never worse than the mean with true
-      moments; ``"none"``: the plain constant). ``optimal_estimate``:
+      moments; ``"none"``: the plain constant; the leave-one-out and independent estimates,
+      whose point is exact unbiasedness, keep the plain constant). ``optimal_estimate``:
       ``"batch"`` (b from the same batch: O(1/n) bias), ``"leave_one_out"`` (b for
       trajectory j from the others: unbiased) or ``"independent"`` (b from ``reference``,
       a separate batch, with its own ``values`` if any: unbiased) or ``"running"`` (b from
@@ -751,11 +775,19 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         w = w - _discounted_values(batch, gamma, state_discount)
 
     if baseline == "optimal":
-        offset_history = None
-        if (form == "reward_to_go" and batch.values is None and optimal_offset == "mean"
-                and optimal_estimate in ("batch", "running")):
-            w, offset_history = optimal_offset_weights(w, mask, optimal_estimate,
-                                                       None if history is None else history.offset, history_decay)
+        offset_history, offset = None, None
+        with_offset = (form == "reward_to_go" and batch.values is None and optimal_offset == "mean"
+                       and optimal_estimate in ("batch", "running"))
+        if optimal_estimate == "running":
+            _check_history(history, layout.size, "optimal")
+            history = optimal_history_for(history, with_offset)
+        if batch.values is not None:
+            offset = _discounted_values(batch, gamma, state_discount)
+        if with_offset:
+            centred, offset_history = optimal_offset_weights(w, mask, optimal_estimate,
+                                                             None if history is None else history.offset,
+                                                             history_decay)
+            offset, w = w - centred, centred
         if form == "whole":
             S = trajectory_scores(log_prob_fn, params, batch.obs, batch.actions, batch.mask)
             H = discounted_return(batch.rewards, gamma)[:, None] * S  # h = R(tau) g(tau)
@@ -782,7 +814,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
                                                           w_ref, reference.mask)
             b = optimal_baseline(H_ref, S_ref)
         contrib = H - b * S
-        return PolicyGradient(contrib.mean(0), layout, contrib if per_trajectory else None, b, new_history)
+        return PolicyGradient(contrib.mean(0), layout, contrib if per_trajectory else None, b, new_history, offset)
 
     new_history = None
     if baseline == "none":

@@ -55,8 +55,9 @@ SIGNAL_ESTIMATORS: dict[str, dict] = {
     # b_i on top of the per-step mean estimated alike (core's optimal_offset="mean", PG's baseline="optimal")
     "optimal (batch)": {"baseline": "optimal", "optimal_estimate": "batch"},
     "optimal (running)": {"baseline": "optimal", "optimal_estimate": "running"},
-    "optimal (leave-one-out)": {"baseline": "optimal", "optimal_estimate": "leave_one_out"},
-    # the plain per-parameter constant of example 2, no per-step offset (PG's "optimal" until this issue)
+    # the plain per-parameter constant of example 2, no per-step offset (PG's "optimal" until issue #20's
+    # change; the leave-one-out estimate always keeps it)
+    "constant b_i (leave-one-out)": {"baseline": "optimal", "optimal_estimate": "leave_one_out"},
     "constant b_i (batch)": {"baseline": "optimal", "optimal_estimate": "batch", "optimal_offset": "none"},
     "constant b_i (running)": {"baseline": "optimal", "optimal_estimate": "running", "optimal_offset": "none"},
     # example 2 term by term: b_ik = E[psi_ik^2 w_k] / E[psi_ik^2] per parameter i and step k, the

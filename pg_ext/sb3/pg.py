@@ -51,7 +51,8 @@ class PG(EpisodicOnPolicyAlgorithm):
     and the baseline b of 8.3.1: ``"none"``; ``"mean"``, the batch mean return (example 1);
     ``"optimal"``, the per-parameter b_i = E[g_i(tau)^2 R(tau)] / E[g_i(tau)^2] (example 2;
     its control-variate analogue for reward-to-go, fitted there on top of the per-step mean
-    baseline, b_k + b_i, :func:`~pg_ext.core.score.optimal_offset_weights`); ``"value"``, a fitted v(x) (8.16),
+    baseline, b_k + b_i, :func:`~pg_ext.core.score.optimal_offset_weights`, except with the
+    leave-one-out estimate, which keeps the plain constant); ``"value"``, a fitted v(x) (8.16),
     fitted after each update by SGD on the TD loss (8.16), warm-started, ``"reward_to_go"``
     only. The values used in an update come from the critic *before* it sees that
     update's episodes, which keeps the baseline independent of them.
@@ -193,6 +194,8 @@ class PG(EpisodicOnPolicyAlgorithm):
         if pg.baseline is not None:
             b = pg.baseline
             info["baseline"] = float(b[real].mean()) if b.shape == real.shape else float(b.mean())
+            if pg.offset is not None:  # "optimal" on top of the per-step mean (or values): b_k + b_i
+                info["baseline"] += float(pg.offset[real].mean())
         if self.baseline == "value":
             info.update(self._fit_value())
         self._n_updates += 1

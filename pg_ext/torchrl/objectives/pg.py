@@ -85,7 +85,8 @@ class PGLoss(_ChapterLoss):
 
     Keyword Args:
         baseline (str): ``"optimal"`` (default; b_i = E[g_i^2 R] / E[g_i^2], 8.3.1 example 2; with
-            ``"reward_to_go"`` and no critic, fitted on top of the per-step mean, b_k + b_i),
+            ``"reward_to_go"`` and no critic, fitted on top of the per-step mean, b_k + b_i, unless
+            ``optimal_estimate`` is ``"leave_one_out"`` or ``"independent"``),
             ``"mean"`` (the batch mean return, example 1), ``"none"`` or ``"value"`` (v(x_k), 8.17).
         form (str): ``"reward_to_go"`` (default; (8.11) with the single-trajectory q estimate
             (8.12)) or ``"whole"`` (R(tau) weights every step, (8.8)); SB3 PG's ``returns``
