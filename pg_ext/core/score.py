@@ -682,7 +682,7 @@ class PolicyGradient:
 
 
 def check_policy_gradient_options(baseline: str, form: str, optimal_estimate: str = "batch",
-                                  mean_estimate: str = "batch") -> None:
+                                  mean_estimate: str = "batch", optimal_offset: str = "mean") -> None:
     """Raise a ValueError naming the option if any of :func:`policy_gradient`'s choices is unknown."""
     if baseline not in BASELINES:
         raise ValueError(f"unknown baseline {baseline!r}; known: {BASELINES}")
@@ -691,6 +691,8 @@ def check_policy_gradient_options(baseline: str, form: str, optimal_estimate: st
     for name, est in (("optimal_estimate", optimal_estimate), ("mean_estimate", mean_estimate)):
         if est not in BASELINE_ESTIMATES:
             raise ValueError(f"unknown {name} {est!r}; known: {BASELINE_ESTIMATES}")
+    if optimal_offset not in OPTIMAL_OFFSETS:
+        raise ValueError(f"unknown optimal_offset {optimal_offset!r}; known: {OPTIMAL_OFFSETS}")
 
 
 def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and baselines
@@ -739,9 +741,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
     ``"optimal"`` needs the per-trajectory scores (a ``vmap``; the reward-to-go form a
     second cotangent, see :func:`scores_and_weighted_scores`).
     """
-    check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate)
-    if optimal_offset not in OPTIMAL_OFFSETS:
-        raise ValueError(f"unknown optimal_offset {optimal_offset!r}; known: {OPTIMAL_OFFSETS}")
+    check_policy_gradient_options(baseline, form, optimal_estimate, mean_estimate, optimal_offset)
     if baseline in ("value", "optimal") and batch.values is not None and form != "reward_to_go":
         raise ValueError(f"baseline={baseline!r} with batch.values subtracts v(x_k) from the reward-to-go; "
                          "use form='reward_to_go'")
@@ -794,8 +794,7 @@ def policy_gradient(  # noqa: C901 - one dispatch over the chapter's forms and b
         else:
             S, H = scores_and_weighted_scores(log_prob_fn, params, batch.obs, batch.actions, w, batch.mask)
         new_history = None
-        if optimal_estimate == "running":
-            _check_history(history, layout.size, "optimal")
+        if optimal_estimate == "running":  # history checked above, before its offset was read
             b = optimal_baseline(H, S) if history is None else optimal_baseline_of_history(history, H)
             new_history = BaselineHistory.of(*optimal_baseline_moments(H, S), history, history_decay, offset_history)
         elif optimal_estimate == "batch":
