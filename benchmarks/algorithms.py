@@ -9,12 +9,15 @@ ours are drop-in SB3 classes, so the same code trains PPO and LSRS.
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
 from collections.abc import Callable
 
 import numpy as np
+
+from pg_ext.core.configs import PG_DEFAULTS
 
 from .config import hyperparameters, resolve_policy_kwargs, split_variant
 from .zoo_settings import with_schedules
@@ -110,6 +113,9 @@ def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: Eval
     env, eval_env, policy, hp = sb3_setup(task_id, hp, seed, seed + 10_000)
     normalize = isinstance(env, VecNormalize)
     model = cls(policy, env, seed=seed, verbose=0, **hp)
+    if split_variant(algorithm)[0].startswith("sb3/PG-"):
+        # PG's step and initial std come from PGConfig where the file is silent; they changed (issue #20)
+        config.update(learning_rate=float(model.lr_schedule(1.0)), log_std_init=float(model.policy.log_std_init))
 
     curve: list[tuple[int, float]] = []
     timers = {"eval": 0.0}
@@ -165,8 +171,9 @@ def _continuous_action_spec(env):
     return spec, obs_dim, act_dim, spec.space.low.reshape(-1, act_dim)[0], spec.space.high.reshape(-1, act_dim)[0]
 
 
-def _torchrl_actor_critic(env, hidden: list[int]):
-    """An MLP TanhNormal actor and an MLP value critic, built the way TorchRL's examples do."""
+def _torchrl_actor_critic(env, hidden: list[int], initial_scale: float = 1.0):
+    """An MLP TanhNormal actor and an MLP value critic, built the way TorchRL's examples do; the
+    actor's scale is ``initial_scale`` where its net outputs 0 (NormalParamExtractor's biased softplus)."""
     import torch
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -174,7 +181,7 @@ def _torchrl_actor_critic(env, hidden: list[int]):
     spec, obs_dim, act_dim, low, high = _continuous_action_spec(env)
     actor_net = torch.nn.Sequential(
         MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=hidden, activation_class=torch.nn.Tanh),
-        NormalParamExtractor(),
+        NormalParamExtractor(scale_mapping=f"biased_softplus_{initial_scale}"),
     )
     actor = ProbabilisticActor(
         TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
@@ -477,9 +484,11 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
     hidden = list(hp.pop("hidden", [64, 64]))
     n_envs = int(hp.pop("n_envs", 1))
     env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
-    actor, critic = _torchrl_actor_critic(env, hidden)
+    is_pg = split_variant(algorithm)[0] == "torchrl/PG"
+    # PG's actor starts at PGConfig's std, as SB3 PG's Gaussian does (log_std_init); QVAC's at 1
+    actor, critic = _torchrl_actor_critic(env, hidden, math.exp(PG_DEFAULTS.log_std_init) if is_pg else 1.0)
     common = dict(total_frames=budget, progress_bar=False, seed=seed, enable_logging=False)
-    if split_variant(algorithm)[0] == "torchrl/PG":
+    if is_pg:
         trainer = PGTrainer.from_env(env, actor=actor, critic=None, **common, **hp)
     else:
         obs_dim = env.observation_spec["observation"].shape[-1]
@@ -488,7 +497,11 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
                                    activation_class=torch.nn.Tanh), in_keys=["observation", "action"],
                                out_keys=["state_action_value"])
         trainer = QVACTrainer.from_env(env, actor=actor, qvalue=qvalue, value=critic, **common, **hp)
-    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, {**hp, "n_envs": n_envs, "hidden": hidden})
+    config = {**hp, "n_envs": n_envs, "hidden": hidden}
+    if is_pg:  # the step and initial scale PGConfig gave where the file is silent (they changed: issue #20)
+        config.update(learning_rate=float(trainer.optimizer.param_groups[0]["lr"]),
+                      initial_scale=math.exp(PG_DEFAULTS.log_std_init))
+    return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, config)
 
 
 # --------------------------------------------------------------------------------------

@@ -69,7 +69,14 @@ class PGConfig:
     :class:`pg_ext.torchrl.PGLoss` (TorchRL names, :data:`PG_TORCHRL_NAMES`).
     """
 
-    learning_rate: float | Callable[[float], float] = 1e-2
+    # with 4 episodes per update the suite's 200k steps are 50 updates: Adam at 1e-2 with an
+    # unbounded Gaussian drove the mean actions past the bounds (60-96% of them on HalfCheetah
+    # and Swimmer), where clipped samples tell the gradient nothing; 3e-3 with the smaller
+    # initial std below learns further and saturates 3-25% (python -m benchmarks.pg_saturation; issue #20)
+    learning_rate: float | Callable[[float], float] = 3e-3
+    # the Gaussian policy's initial log standard deviation (SB3's policy_kwargs log_std_init): at
+    # 0 (std 1 on a [-1, 1] action box) a third of the samples land beyond the bounds from the start
+    log_std_init: float = -1.0
     n_steps: int = 1000
     gamma: float = 0.99
     baseline: str = "optimal"

@@ -305,6 +305,8 @@ def pg_rules() -> dict[str, Rule]:
         "mean_estimate": Rule("choice", choices=BASELINE_ESTIMATES),
         "state_discount": _FLAG,
         "allow_partial_trajectories": _FLAG,
+        # the Gaussian policy's initial log std: any finite number
+        "log_std_init": Rule("float"),
     }
 
 

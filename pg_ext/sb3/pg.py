@@ -63,7 +63,10 @@ class PG(EpisodicOnPolicyAlgorithm):
 
     """ + ACTOR_SPACES_DOC + """
     (:meth:`~pg_ext.sb3.ac_policies.ActorPolicy.flat_obs`: one-hot ``Discrete`` entries, a
-    ``Dict``'s entries concatenated). The v critic reads the flat observation.
+    ``Dict``'s entries concatenated). The v critic reads the flat observation. A Gaussian
+    policy (Box actions) starts at log std :class:`~pg_ext.core.configs.PGConfig`'s
+    ``log_std_init``, -1 (std 0.37 on SB3's [-1, 1] scale), unless ``policy_kwargs`` sets
+    ``log_std_init`` (SB3's own policies start at 0).
 
     Rollouts are whole episodes, so PG needs episodes that end (a termination or a
     ``TimeLimit``): an env whose episodes never end raises ``RuntimeError`` after
@@ -76,6 +79,8 @@ class PG(EpisodicOnPolicyAlgorithm):
         :class:`~pg_ext.sb3.ac_policies.ActorPolicy` class
     :param env: the environment: a VecEnv, a gym env, a gymnasium id or a pg_ext task id
     :param learning_rate: the actor's learning rate (Adam by default), or a schedule
+        (PGConfig's 3e-3 with the initial std below: at 1e-2 the suite's tasks drove the mean
+        actions past the action bounds, ``python -m benchmarks.pg_saturation``)
     :param n_steps: VecEnv steps per update after which no new episode is counted; the
         episodes in progress run to their end, so an update holds at least
         ``n_steps * n_envs`` env steps of whole episodes
@@ -126,6 +131,8 @@ class PG(EpisodicOnPolicyAlgorithm):
         # SB3's own arguments (policy_kwargs, seed, device, ...; defaults: SB3_ARGUMENT_DEFAULTS)
         **sb3_arguments: Unpack[SB3Arguments],
     ):
+        # the Gaussian's initial log std is PGConfig's (as SB3's own policies, through policy_kwargs)
+        sb3_arguments["policy_kwargs"] = {"log_std_init": _PG.log_std_init, **(sb3_arguments.get("policy_kwargs") or {})}
         arguments = self._init_method(locals(), sb3_arguments)
         if arguments["_init_setup_model"]:
             self._setup_model()
