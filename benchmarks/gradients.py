@@ -5,6 +5,8 @@
     python -m benchmarks.gradients --docs           # also refresh docs/gradients_lqr.png (the README's)
     python -m benchmarks.gradients --suite          # only part 3, the suite's batch size (~12 min)
     python -m benchmarks.gradients --suite --docs   # ... and refresh docs/gradients_suite.png
+    python -m benchmarks.gradients --suite --suite-learning-rate 0.01 --suite-log-std-init 0
+                                                    # the committed figure's settings (PG's defaults before 2026-12-22)
     python -m benchmarks.gradients --out-dir benchmarks/results/gradients --suite-readme README.md
                                                     # its table into the README (from the .json, no run)
 
@@ -25,7 +27,8 @@ u = K x + sigma eps; the truth is the mean of ``--truth-repeats`` pg-optimal est
 Part 3, ``--suite`` (issue #20): the baselines' signal fraction |E g|^2 / E|g|^2 at the
 full suite's PG settings -- SB3 :class:`pg_ext.sb3.PG`, ``MlpPolicy``, 4 envs, VecNormalize,
 1000-step episodes, so 4 trajectories per estimate -- on ``--suite-tasks`` at initialisation
-and after ``--suite-train-steps`` steps of PG's own training (its defaults), parameters and
+and after ``--suite-train-steps`` steps of PG's own training (its defaults, or
+``--suite-learning-rate`` and ``--suite-log-std-init``), parameters and
 normalisation frozen; every baseline estimate on the same ``--suite-batches`` batches
 (:mod:`pg_ext.diagnostics.signal`), with 95% jackknife intervals and the paired ratio to the
 batch-mean baseline. Writes ``gradients_suite.png`` / ``.json``.
@@ -162,8 +165,10 @@ def frozen_batches(model, n_batches: int, learn_normalization: bool = False):
         yield model.rollout_batch()
 
 
-def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: float, warmup: int) -> dict:
-    """Signal rows of every baseline estimate for one task and checkpoint (see the module docstring)."""
+def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: float, warmup: int,
+               learning_rate: float | None = None, log_std_init: float | None = None) -> dict:
+    """Signal rows of every baseline estimate for one task and checkpoint (see the module docstring).
+    ``learning_rate`` and ``log_std_init`` (None: PG's defaults) set the policy's start and its training."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     from pg_ext.core.configs import PG_DEFAULTS
@@ -178,7 +183,10 @@ def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: fl
     env = make_vec_env(task, n_envs=int(hp.get("n_envs", 1)), seed=seed)
     if hp.get("normalize"):
         env = VecNormalize(env, norm_obs=True, norm_reward=hp["normalize"] != "obs")
-    model = PG(hp.get("policy", "MlpPolicy"), env, seed=seed, device="cpu")
+    settings = {"learning_rate": PG_DEFAULTS.learning_rate if learning_rate is None else learning_rate,
+                "log_std_init": PG_DEFAULTS.log_std_init if log_std_init is None else log_std_init}
+    model = PG(hp.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", learning_rate=settings["learning_rate"],
+               policy_kwargs={"log_std_init": settings["log_std_init"]})
     t0 = time.perf_counter()
     if train_steps:
         model.learn(train_steps)
@@ -194,7 +202,7 @@ def suite_cell(task: str, train_steps: int, n_batches: int, seed: int, decay: fl
     env.close()
     return {"task": task, "train_steps": train_steps, "n_batches": n_batches - warmup,
             "trajectories_per_batch": env.num_envs, "baseline_decay": decay, "jackknife_block": block, "seed": seed,
-            "default_baseline": PG_DEFAULTS.baseline, "wall_s": time.perf_counter() - t0,
+            "default_baseline": PG_DEFAULTS.baseline, **settings, "wall_s": time.perf_counter() - t0,
             "rows": [dataclasses.asdict(r) for r in rows]}
 
 
@@ -265,7 +273,7 @@ def suite_part(args) -> tuple[list[dict], Path]:
     for task in [t for t in args.suite_tasks.split(",") if t]:
         for steps in (0, args.suite_train_steps):
             cell = suite_cell(task, steps, args.suite_batches + args.suite_warmup, args.seed, args.suite_decay,
-                              args.suite_warmup)
+                              args.suite_warmup, args.suite_learning_rate, args.suite_log_std_init)
             print(format_suite_cell(cell), flush=True)
             cells.append(cell)
     out_dir = Path(args.out_dir)
@@ -298,6 +306,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-warmup", type=int, default=10, help="batches dropped first (running histories)")
     parser.add_argument("--suite-decay", type=float, default=None, help="the running baseline's decay "
                         "(default: PG's baseline_decay)")
+    parser.add_argument("--suite-learning-rate", type=float, default=None,
+                        help="PG's learning rate for the checkpoint's training (default: PG's)")
+    parser.add_argument("--suite-log-std-init", type=float, default=None,
+                        help="the Gaussian's initial log std (default: PG's); the committed figure was made "
+                             "before PG's defaults changed: --suite-learning-rate 0.01 --suite-log-std-init 0")
     parser.add_argument("--suite-readme", metavar="README",
                         help="write the table of <out-dir>/gradients_suite.json into this README's "
                              "gradients-suite section (no run), then exit")

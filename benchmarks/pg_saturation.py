@@ -2,6 +2,7 @@
 
     python -m benchmarks.pg_saturation                     # SB3 PG-mean and PG-optimal, Swimmer and HalfCheetah
     python -m benchmarks.pg_saturation --algos "sb3/PG-mean[learning_rate=0.01]" sb3/PG-mean --seeds 0 1 2
+    python -m benchmarks.pg_saturation --readme README.md  # <out-dir>/pg_saturation.md into the README (no run)
 
 Each run trains one of the suite's SB3 PG rows (``benchmarks/hyperparams/sb3_pg.yaml``, ablation
 ids allowed) for ``--steps`` env steps, then plays ``--episodes`` deterministic episodes and
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from multiprocessing import get_context
 from pathlib import Path
@@ -29,6 +31,8 @@ import numpy as np
 
 DEFAULT_ALGOS = ("sb3/PG-mean", "sb3/PG-optimal")
 DEFAULT_TASKS = ("mujoco/Swimmer-v5", "mujoco/HalfCheetah-v5")
+README_START = "<!-- pg-saturation:start (written by python -m benchmarks.pg_saturation --readme) -->"
+README_END = "<!-- pg-saturation:end -->"
 
 
 def saturated_share(means: np.ndarray, low: np.ndarray, high: np.ndarray) -> float:
@@ -105,7 +109,17 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--episodes", type=int, default=3, help="deterministic episodes probed after training")
     parser.add_argument("--workers", type=int, default=2, help="runs at once (one per core)")
     parser.add_argument("--out-dir", type=Path, default=Path("benchmarks/results/pg_saturation"))
+    parser.add_argument("--readme", type=Path, metavar="README",
+                        help="write <out-dir>/pg_saturation.md into this README's pg-saturation section (no run)")
     args = parser.parse_args(argv)
+    if args.readme:
+        from .report import write_into_readme
+
+        table = (args.out_dir / "pg_saturation.md").read_text().rstrip("\n")
+        write_into_readme(args.readme, table, f"python -m benchmarks.pg_saturation --out-dir {args.out_dir} "
+                          f"--readme {args.readme}", start=README_START, end=README_END)
+        print(f"wrote {args.out_dir / 'pg_saturation.md'} into {args.readme}")
+        return []
     for algorithm in args.algos:
         if not algorithm.startswith("sb3/PG"):
             parser.error(f"--algos: {algorithm!r} is not an SB3 PG row (sb3/PG-none, -mean, -optimal, -value)")
@@ -117,7 +131,8 @@ def main(argv=None) -> list[dict]:
         records = [_run(job) for job in jobs]
     args.out_dir.mkdir(parents=True, exist_ok=True)
     path = args.out_dir / "pg_saturation.json"
-    path.write_text(json.dumps({"argv": argv, "records": records}, indent=1))
+    command = sys.argv[1:] if argv is None else list(argv)
+    path.write_text(json.dumps({"argv": command, "records": records}, indent=1))
     table = summary_table(records)
     (args.out_dir / "pg_saturation.md").write_text(table + "\n")
     print(table)

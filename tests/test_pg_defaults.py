@@ -73,3 +73,16 @@ def test_the_probe_trains_reports_and_refuses_a_row_it_cannot_probe(tmp_path, ca
     with pytest.raises(SystemExit):
         pg_saturation.main(["--algos", "sb3/PPO", "--out-dir", str(tmp_path)])
     assert "is not an SB3 PG row" in capsys.readouterr().err
+
+
+def test_the_table_goes_into_a_readme_between_its_markers_and_nowhere_else(tmp_path):
+    (tmp_path / "pg_saturation.md").write_text("| row |\n|---|\n| sb3/PG-mean |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"before\n{pg_saturation.README_START}\nold\n{pg_saturation.README_END}\nafter\n")
+    assert pg_saturation.main(["--readme", str(readme), "--out-dir", str(tmp_path)]) == []
+    text = readme.read_text()
+    assert "| sb3/PG-mean |" in text and "old" not in text
+    assert text.startswith("before\n") and text.endswith(f"{pg_saturation.README_END}\nafter\n")
+    readme.write_text("no markers\n")
+    with pytest.raises(ValueError, match="has no results markers"):
+        pg_saturation.main(["--readme", str(readme), "--out-dir", str(tmp_path)])

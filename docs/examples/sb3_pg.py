@@ -9,7 +9,8 @@ train_env = make_vec_env("classic/CartPole-v1", n_envs=4, seed=0)
 eval_env = make_vec_env("classic/CartPole-v1", n_envs=1, seed=100)
 
 # reward-to-go weights (8.11), (8.12) and the optimal baseline of 8.3.1, example 2: per parameter the constant
-# b_i of least variance, fitted on top of the per-step mean of example 1 (b_k + b_i)
+# b_i of least variance, fitted on top of the per-step mean of example 1 (b_k + b_i); CartPole's two
+# actions take a larger step than PG's default 3e-3, which is set for the suite's continuous tasks
 model = PG("MlpPolicy", train_env, baseline="optimal", returns="reward_to_go", n_steps=250, learning_rate=1e-2,
            seed=0)
 

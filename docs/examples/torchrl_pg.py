@@ -7,6 +7,7 @@ from torch.distributions import Normal
 from torchrl.collectors import Collector
 from torchrl.modules import MLP, ProbabilisticActor
 
+from pg_ext.core.configs import PG_DEFAULTS
 from pg_ext.torchrl import PGLoss, make_batched_env
 
 torch.manual_seed(0)
@@ -16,7 +17,9 @@ obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spe
 
 actor = ProbabilisticActor(
     TensorDictModule(nn.Sequential(MLP(in_features=obs_dim, out_features=act_dim, num_cells=[64, 64]),
-                                   AddStateIndependentNormalScale(act_dim, scale_mapping="exp")),
+                                   # log std starts at PGConfig's, as SB3 PG's Gaussian does
+                                   AddStateIndependentNormalScale(act_dim, scale_mapping="exp",
+                                                                  init_value=PG_DEFAULTS.log_std_init)),
                      in_keys=["observation"], out_keys=["loc", "scale"]),
     in_keys=["loc", "scale"], distribution_class=Normal, spec=env.full_action_spec[env.action_key])
 
@@ -24,7 +27,7 @@ actor = ProbabilisticActor(
 collector = Collector(env, actor, frames_per_batch=num_envs * horizon, total_frames=8 * num_envs * horizon,
                       reset_at_each_iter=True)
 loss_module = PGLoss(actor, baseline="optimal", form="reward_to_go", gamma=0.99)
-optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-2)
+optimizer = torch.optim.Adam(loss_module.parameters(), lr=PG_DEFAULTS.learning_rate)  # SB3 PG's default too
 
 for i, batch in enumerate(collector):  # batch: (num_envs, horizon)
     losses = loss_module(batch)
