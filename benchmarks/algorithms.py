@@ -114,8 +114,10 @@ def run_sb3(algorithm: str, task_id: str, seed: int, budget: int, schedule: Eval
     normalize = isinstance(env, VecNormalize)
     model = cls(policy, env, seed=seed, verbose=0, **hp)
     if split_variant(algorithm)[0].startswith("sb3/PG-"):
-        # PG's step and initial std come from PGConfig where the file is silent; they changed (issue #20)
-        config.update(learning_rate=float(model.lr_schedule(1.0)), log_std_init=float(model.policy.log_std_init))
+        # PG's step and a Gaussian's initial std come from PGConfig where the file is silent; they changed (issue #20)
+        config.setdefault("learning_rate", float(model.lr_schedule(1.0)))
+        if model.policy.kind == "gaussian":
+            config.setdefault("log_std_init", float(model.policy.log_std_init))
 
     curve: list[tuple[int, float]] = []
     timers = {"eval": 0.0}
@@ -483,10 +485,11 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
     hp = hyperparameters(algorithm, task_id)
     hidden = list(hp.pop("hidden", [64, 64]))
     n_envs = int(hp.pop("n_envs", 1))
-    env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
     is_pg = split_variant(algorithm)[0] == "torchrl/PG"
-    # PG's actor starts at PGConfig's std, as SB3 PG's Gaussian does (log_std_init); QVAC's at 1
-    actor, critic = _torchrl_actor_critic(env, hidden, math.exp(PG_DEFAULTS.log_std_init) if is_pg else 1.0)
+    # PG's actor starts at PGConfig's std (or the row's log_std_init), as SB3 PG's Gaussian does; QVAC's at 1
+    initial_scale = math.exp(float(hp.pop("log_std_init", PG_DEFAULTS.log_std_init))) if is_pg else 1.0
+    env = make_batched_env(task_id, n_envs, seed=seed) if n_envs > 1 else make_torchrl_env(task_id, seed=seed)
+    actor, critic = _torchrl_actor_critic(env, hidden, initial_scale)
     common = dict(total_frames=budget, progress_bar=False, seed=seed, enable_logging=False)
     if is_pg:
         trainer = PGTrainer.from_env(env, actor=actor, critic=None, **common, **hp)
@@ -499,8 +502,7 @@ def run_torchrl_pg_qvac(algorithm: str, task_id: str, seed: int, budget: int, sc
         trainer = QVACTrainer.from_env(env, actor=actor, qvalue=qvalue, value=critic, **common, **hp)
     config = {**hp, "n_envs": n_envs, "hidden": hidden}
     if is_pg:  # the step and initial scale PGConfig gave where the file is silent (they changed: issue #20)
-        config.update(learning_rate=float(trainer.optimizer.param_groups[0]["lr"]),
-                      initial_scale=math.exp(PG_DEFAULTS.log_std_init))
+        config.update(learning_rate=float(trainer.optimizer.param_groups[0]["lr"]), initial_scale=initial_scale)
     return _run_torchrl_trainer(trainer, actor, seed, task_id, schedule, config)
 
 
@@ -548,6 +550,11 @@ _SB3_SETUP_KEYS = ("n_envs", "normalize", "normalize_gamma", "policy")
 _RUNNER_SET = ("seed", "verbose", "_init_setup_model", "env", "policy", "self")
 # the TorchRL rows whose ``loss_kwargs`` go to a pg_ext loss: its keywords are the settings there
 _TORCHRL_LOSSES = {"torchrl/PG": "PGLoss", "torchrl/QVAC": "QVACLoss"}
+# ... and whose other settings go to a pg_ext trainer's from_env, or to run_torchrl_pg_qvac itself
+_TORCHRL_TRAINERS = {"torchrl/PG": "PGTrainer", "torchrl/QVAC": "QVACTrainer"}
+_TORCHRL_RUNNER_KEYS = {"torchrl/PG": ("n_envs", "hidden", "log_std_init"), "torchrl/QVAC": ("n_envs", "hidden")}
+# the from_env arguments run_torchrl_pg_qvac builds or fixes itself
+_TORCHRL_BUILT = ("actor", "critic", "qvalue", "value", "total_frames", "progress_bar", "enable_logging")
 
 
 def _keywords(fn) -> set[str]:
@@ -577,6 +584,11 @@ def _settings_known(base: str) -> set[str]:
         cls, fixed = _sb3_class(base)
         known.update(_keywords(cls.__init__), SB3_ARGUMENT_DEFAULTS, SEARCH_ARGUMENT_DEFAULTS, _SB3_SETUP_KEYS)
         known -= set(fixed)
+    if base in _TORCHRL_TRAINERS:
+        import pg_ext.torchrl as pg_torchrl
+
+        known.update(_keywords(getattr(pg_torchrl, _TORCHRL_TRAINERS[base]).from_env), _TORCHRL_RUNNER_KEYS[base])
+        known -= set(_TORCHRL_BUILT)
     return known - set(_RUNNER_SET)
 
 

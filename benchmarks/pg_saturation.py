@@ -52,7 +52,9 @@ def train_and_probe(algorithm: str, task_id: str, seed: int, steps: int, episode
     cls, fixed = _sb3_class(algorithm)
     hp = {**hyperparameters(algorithm, task_id), **fixed}
     env, eval_env, policy, kwargs = sb3_setup(task_id, hp, seed, seed + 10_000)
-    model = cls(policy, env, seed=seed, verbose=0, **kwargs)
+    if not hasattr(env.action_space, "low"):
+        raise ValueError(f"{task_id}: pg_saturation probes Box actions (a Gaussian's mean); got {env.action_space}")
+    model = cls(policy, env, seed=seed, verbose=0, device="cpu", **kwargs)
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     train_seconds = time.perf_counter() - start

@@ -394,10 +394,15 @@ class EpisodicOnPolicyAlgorithm(TaskIdsAndSavedBy, OnPolicyAlgorithm):
             raise ValueError(f"{type(self).__name__} needs an ActorPolicy (a stochastic actor whose forward returns "
                              f"a torch distribution); got {getattr(self.policy_class, '__name__', self.policy_class)}")
         self.policy = self.policy_class(  # type: ignore[assignment]
-            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+            self.observation_space, self.action_space, self.lr_schedule, **self._policy_arguments()
         )
         self.policy = self.policy.to(self.device)
         self._setup_critics()
+
+    def _policy_arguments(self) -> dict[str, Any]:
+        """The policy's keyword arguments: ``policy_kwargs`` as given (a method may add its defaults here, not
+        in ``policy_kwargs``, which SB3 saves and compares with the ``policy_kwargs`` given to ``load``)."""
+        return dict(self.policy_kwargs)
 
     def _setup_critics(self) -> None:
         """Build the critics and their optimizers (none here)."""

@@ -8,16 +8,19 @@ re-exports the episodic pieces (:class:`EpisodicOnPolicyAlgorithm`, :class:`Epis
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from typing import Any
 
 import torch as th
+from gymnasium import spaces
 from typing_extensions import Unpack
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from pg_ext.core.configs import FORM_OF_RETURNS
 from pg_ext.core.configs import PG_DEFAULTS as _PG
 from pg_ext.core.critics import make_v_critic, v_td_loss
+from pg_ext.core.validation import validate_pg_hyperparameters
 from pg_ext.core.score import (
     BaselineHistory,
     PolicyGradient,
@@ -32,6 +35,12 @@ from .ac_policies import ActorPolicy
 from .episodic import ACTOR_SPACES_DOC, ACTOR_SB3_PARAMS_DOC, EpisodeBuffer, EpisodicOnPolicyAlgorithm, Segment, TorchRNG
 
 __all__ = ["PG", "EpisodeBuffer", "EpisodicOnPolicyAlgorithm", "Segment", "TorchRNG"]
+
+
+def _takes(policy_class: type, name: str) -> bool:
+    """``policy_class(...)`` accepts the keyword ``name`` (by name or through ``**kwargs``)."""
+    parameters = inspect.signature(policy_class.__init__).parameters
+    return name in parameters or any(p.kind is p.VAR_KEYWORD for p in parameters.values())
 
 
 class PG(EpisodicOnPolicyAlgorithm):
@@ -65,8 +74,9 @@ class PG(EpisodicOnPolicyAlgorithm):
     (:meth:`~pg_ext.sb3.ac_policies.ActorPolicy.flat_obs`: one-hot ``Discrete`` entries, a
     ``Dict``'s entries concatenated). The v critic reads the flat observation. A Gaussian
     policy (Box actions) starts at log std :class:`~pg_ext.core.configs.PGConfig`'s
-    ``log_std_init``, -1 (std 0.37 on SB3's [-1, 1] scale), unless ``policy_kwargs`` sets
-    ``log_std_init`` (SB3's own policies start at 0).
+    ``log_std_init``, -1 (std 0.37 in action units), unless ``policy_kwargs`` sets
+    ``log_std_init`` (SB3's own policies start at 0); the default is not written into
+    ``policy_kwargs``.
 
     Rollouts are whole episodes, so PG needs episodes that end (a termination or a
     ``TimeLimit``): an env whose episodes never end raises ``RuntimeError`` after
@@ -131,8 +141,6 @@ class PG(EpisodicOnPolicyAlgorithm):
         # SB3's own arguments (policy_kwargs, seed, device, ...; defaults: SB3_ARGUMENT_DEFAULTS)
         **sb3_arguments: Unpack[SB3Arguments],
     ):
-        # the Gaussian's initial log std is PGConfig's (as SB3's own policies, through policy_kwargs)
-        sb3_arguments["policy_kwargs"] = {"log_std_init": _PG.log_std_init, **(sb3_arguments.get("policy_kwargs") or {})}
         arguments = self._init_method(locals(), sb3_arguments)
         if arguments["_init_setup_model"]:
             self._setup_model()
@@ -145,6 +153,17 @@ class PG(EpisodicOnPolicyAlgorithm):
     def form(self) -> str:
         """The ``form`` of :func:`policy_gradient`: ``"whole"`` or ``"reward_to_go"``."""
         return FORM_OF_RETURNS[self.returns]
+
+    def _policy_arguments(self) -> dict[str, Any]:
+        """``policy_kwargs`` with a Gaussian policy's ``log_std_init`` defaulting to PGConfig's (checked by
+        core's rule when given); the default is not written into ``policy_kwargs``, so that a model saved with
+        the user's own ``policy_kwargs`` loads with them."""
+        arguments = super()._policy_arguments()
+        if "log_std_init" in arguments:
+            validate_pg_hyperparameters("PG", log_std_init=arguments["log_std_init"])
+        elif isinstance(self.action_space, spaces.Box) and _takes(self.policy_class, "log_std_init"):
+            arguments["log_std_init"] = _PG.log_std_init
+        return arguments
 
     def _setup_critics(self) -> None:
         self.v_critic = None

@@ -248,8 +248,9 @@ class PGTrainer(OnPolicyTrainer):
                 :class:`~pg_ext.core.configs.PGConfig`'s, ``"optimal"``.
             learning_rate (float): Adam's step for the actor. Defaults to ``PGConfig``'s
                 ``learning_rate``, 3e-3 (the SB3 PG's). The actor is yours: SB3 PG's Gaussian starts at
-                ``PGConfig.log_std_init`` (std e^-1), which a ``NormalParamExtractor(scale_mapping=
-                f"biased_softplus_{math.exp(PG_DEFAULTS.log_std_init)}")`` matches.
+                log std ``PGConfig.log_std_init``, -1, which a state-independent
+                ``AddStateIndependentNormalScale(..., init_value=PG_DEFAULTS.log_std_init)`` matches
+                (docs/examples/torchrl_pg.py).
             value_learning_rate (float, optional): Adam's step for the critic. Defaults to
                 ``PGConfig``'s ``critic_learning_rate``, 1e-3; ``None``: ``learning_rate``.
             split_trajs (bool): see above. Defaults to ``True``.

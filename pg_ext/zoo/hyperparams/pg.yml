@@ -1,7 +1,7 @@
 # pg_ext.sb3.PG (REINFORCE, (8.8)-(8.12), with a baseline) in rl-baselines3-zoo's format:
 # one entry per gymnasium id, `default` for the others (python -m pg_ext.zoo train --algo pg
 # --env ID). Keywords are PG's; every one not set here takes PG's default (core's PGConfig:
-# baseline "optimal", returns "reward_to_go", n_steps 1000, learning_rate 1e-2). The
+# baseline "optimal", returns "reward_to_go", n_steps 1000, learning_rate 3e-3, a Gaussian's log_std_init -1). The
 # benchmark runs PG once per baseline; pick another with e.g. -params baseline:"'mean'".
 #
 # Settings: benchmarks/hyperparams/sb3_pg.yaml (MlpPolicy, 4 envs, VecNormalize on
