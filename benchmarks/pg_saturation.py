@@ -82,10 +82,6 @@ def train_and_probe(algorithm: str, task_id: str, seed: int, steps: int, episode
             "learning_rate": float(model.lr_schedule(1.0)), "log_std_init": float(model.policy.log_std_init)}
 
 
-def _run(job: tuple) -> dict:
-    return train_and_probe(*job)
-
-
 def summary_table(records: list[dict]) -> str:
     """One markdown row per (row, task): mean final return +- its standard error over seeds, mean saturated share."""
     lines = ["| row | task | learning rate | initial log std | seeds | final return | saturated mean actions |",
@@ -128,9 +124,9 @@ def main(argv=None) -> list[dict]:
     jobs = [(a, t, s, args.steps, args.episodes) for a in args.algos for t in args.tasks for s in args.seeds]
     if args.workers > 1:
         with get_context("spawn").Pool(args.workers) as pool:
-            records = pool.map(_run, jobs, chunksize=1)
+            records = pool.starmap(train_and_probe, jobs, chunksize=1)
     else:
-        records = [_run(job) for job in jobs]
+        records = [train_and_probe(*job) for job in jobs]
     args.out_dir.mkdir(parents=True, exist_ok=True)
     path = args.out_dir / "pg_saturation.json"
     command = sys.argv[1:] if argv is None else list(argv)
