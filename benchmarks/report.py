@@ -527,6 +527,9 @@ def build_report(results_dir: Path, plots: bool = True, ablations_only: bool = F
         if notes:
             parts += [f"Note: this folder holds {'; '.join(notes)}: one row per budget, none averaged across "
                       "budgets.", ""]
+        unsourced = unsourced_builtins(grouped[task])
+        if unsourced:
+            parts += [unsourced, ""]
         if plots:
             plot_path = results_dir / "plots" / plot_name(task)
             plot_task(task, grouped[task], plot_path)
@@ -544,6 +547,19 @@ def build_report(results_dir: Path, plots: bool = True, ablations_only: bool = F
     text = "\n".join(parts)
     (results_dir / "report.md").write_text(text + "\n")
     return text
+
+
+def unsourced_builtins(by_algo: dict[str, list[dict[str, Any]]]) -> str | None:
+    """A note naming the built-in rows whose records name no ``settings_source``: they were made before
+    the built-ins read their references' settings, so they ran the hand settings in their ``config``,
+    and a reader should not take them for the reference's configuration."""
+    counts = [(algo, sum(not r.get("settings_source") for r in recs), len(recs))
+              for algo, recs in sorted(by_algo.items()) if split_variant(_algorithm(recs))[0] in BUILTINS]
+    stale = [f"{algo} ({n} of {total})" for algo, n, total in counts if n]
+    if not stale:
+        return None
+    return ("Settings: the records of " + ", ".join(stale) + " name no settings source: they were made before "
+            "the built-ins read their references' settings and ran the settings in their `config`.")
 
 
 def how_made(records: list[dict[str, Any]]) -> str:

@@ -670,3 +670,16 @@ def test_the_gradients_suite_table_goes_into_the_readme_from_its_json(tmp_path):
     assert "old table" not in text and text.startswith("before\n") and text.endswith("after\n")
     assert "| baseline (estimate) | Swimmer-v5, 0 steps | Swimmer-v5, 100,000 steps |" in text
     assert "| optimal (running) | 0.6000 ± 0.0010 (1.00 ± 0.05) | 0.6000 ± 0.0010 (n/a) |" in text
+
+
+def test_the_report_names_built_in_rows_whose_records_predate_their_settings_source():
+    from benchmarks.report import unsourced_builtins
+
+    sourced = {"algorithm": "sb3/PPO", "settings_source": "rl-baselines3-zoo ppo.yml: HalfCheetah-v4"}
+    old = {"algorithm": "sb3/PPO"}
+    ours = {"algorithm": "sb3/LSRS"}  # our rows read our YAML files; only the built-ins are checked
+    note = unsourced_builtins({"sb3/PPO": [sourced, old, old], "torchrl/A2C": [{"algorithm": "torchrl/A2C"}],
+                               "sb3/LSRS": [ours]})
+    assert note.startswith("Settings: the records of sb3/PPO (2 of 3), torchrl/A2C (1 of 1) name no settings source")
+    assert "sb3/LSRS" not in note
+    assert unsourced_builtins({"sb3/PPO": [sourced], "sb3/LSRS": [ours]}) is None
