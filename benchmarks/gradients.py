@@ -6,7 +6,8 @@
     python -m benchmarks.gradients --suite          # only part 3, the suite's batch size (~12 min)
     python -m benchmarks.gradients --suite --docs   # ... and refresh docs/gradients_suite.png
     python -m benchmarks.gradients --suite --suite-learning-rate 0.01 --suite-log-std-init 0
-                                                    # the committed figure's settings (PG's defaults before 2026-12-22)
+                                                    # PG's defaults before 2026-12-22 (the record kept as
+                                                    # benchmarks/results/gradients/gradients_suite_lr0.01_logstd0.*)
     python -m benchmarks.gradients --out-dir benchmarks/results/gradients --suite-readme README.md
                                                     # its table into the README (from the .json, no run)
 
@@ -309,8 +310,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-learning-rate", type=float, default=None,
                         help="PG's learning rate for the checkpoint's training (default: PG's)")
     parser.add_argument("--suite-log-std-init", type=float, default=None,
-                        help="the Gaussian's initial log std (default: PG's); the committed figure was made "
-                             "before PG's defaults changed: --suite-learning-rate 0.01 --suite-log-std-init 0")
+                        help="the Gaussian's initial log std (default: PG's); PG's defaults before 2026-12-22, "
+                             "the record kept as gradients_suite_lr0.01_logstd0.*: "
+                             "--suite-learning-rate 0.01 --suite-log-std-init 0")
     parser.add_argument("--suite-readme", metavar="README",
                         help="write the table of <out-dir>/gradients_suite.json into this README's "
                              "gradients-suite section (no run), then exit")
