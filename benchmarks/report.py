@@ -15,7 +15,10 @@ per task, the best of pg_ext's algorithms and the best of the frameworks' PPO/A2
 env steps, and ours at their own budgets, with a verdict only where the 95% CIs do not
 overlap, and rliable's probability of improvement; the same at equal learning seconds (each
 run's steps mapped to seconds at its mean rate). Whether a task's ranking separates at all: the
-leader's interval against random actions' and the last algorithm's. One PNG per task, two panels (return against
+leader's interval against random actions' and the last algorithm's. The chapter's methods
+against their rivals (:data:`HEAD_TO_HEAD`: the optimal and fitted-value baselines against the mean
+baseline, each QVAC against its framework's A2C): final returns side by side, the probability of
+improvement, and on how many tasks the row's mean is ahead. One PNG per task, two panels (return against
 env steps and against learning seconds, log axes), every algorithm's mean curve in its own
 colour (its method) and line style (its framework) with a shaded 95% bootstrap CI of the mean
 across seeds.
@@ -332,6 +335,42 @@ def ablation_table(grouped) -> str:
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+# The chapter's claims the suite puts to the test (issue #20), each a (row, against) pair: the
+# optimal constant b_i (8.3.1, example 2) and the fitted state value against the batch mean
+# baseline; the actor-critic with fitted Q and V critics (8.13-8.18) against each framework's A2C.
+HEAD_TO_HEAD = [("sb3/PG-optimal", "sb3/PG-mean"), ("sb3/PG-value", "sb3/PG-mean"),
+                ("sb3/QVAC", "sb3/A2C"), ("torchrl/QVAC", "torchrl/A2C")]
+
+
+def head_to_head_table(grouped, pairs: list[tuple[str, str]] = HEAD_TO_HEAD) -> str:
+    """Per pair of :data:`HEAD_TO_HEAD` and task holding both at one budget: each side's mean and IQM
+    [95% CI] final return (seeds), P(row > against) on the final return, and per pair a count of the
+    tasks where the row's mean final return is at least the other's (the figure issue #20 asks for)."""
+    lines = _table_head(
+        "The chapter's methods against their rivals (final return at the same budget; mean, IQM [95% CI] "
+        "(seeds); P(row > against): the probability that a run of the row beats a run of the other, [95% CI])",
+        "row", "against", "task", "row final", "against final", "P(row > against)")
+    fmt = "{:.1f}, {:.1f} [{:.1f}, {:.1f}] ({})".format
+    counts = []
+    for row, against in pairs:
+        wins = tasks = 0
+        for task in sorted(grouped):
+            mine, theirs = grouped[task].get(row), grouped[task].get(against)
+            if not mine or not theirs or {r["budget"] for r in mine} != {r["budget"] for r in theirs}:
+                continue
+            finals = [[r["final_return"] for r in rows] for rows in (mine, theirs)]
+            means = [float(np.mean(values)) for values in finals]
+            cells = [fmt(mean, *_iqm_or_single(values), len(values)) for mean, values in zip(means, finals, strict=True)]
+            lines.append(f"| {row} | {against} | {task} | {cells[0]} | {cells[1]} | {_p_text(*finals)} |")
+            tasks += 1
+            wins += int(means[0] >= means[1])
+        if tasks:
+            counts.append(f"{row} >= {against} (mean final return) on {wins} of {tasks} tasks")
+    if len(lines) == 4:
+        return ""
+    return "\n".join([*lines, "", "; ".join(counts) + "."])
+
+
 def separation(by_algo: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | None:
     """Whether a task's table ranks anything: the leader's 95% CI (final return, IQM) against random
     actions' (every random row pooled) and the last learning row's, of those with 2+ seeds; and,
@@ -535,7 +574,7 @@ def build_report(results_dir: Path, plots: bool = True, ablations_only: bool = F
             plot_task(task, grouped[task], plot_path)
             parts += [f"![{task} learning curves]({plot_path.as_posix()})", ""]
     tables = (ablation_table,) if ablations_only else (separation_table, aggregate_table, comparison_table,
-                                                       wall_clock_table, ablation_table)
+                                                       wall_clock_table, head_to_head_table, ablation_table)
     for table in (make(grouped) for make in tables):
         if table:
             parts += [table, ""]

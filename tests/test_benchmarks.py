@@ -65,6 +65,35 @@ def _record(algo, seed, at_200k, final, budget=200_000):
             "curve": [[0, 0.0], [200_000, at_200k], [budget, final]]}
 
 
+def test_the_head_to_head_table_sets_each_chapter_method_beside_its_rival_and_counts_the_tasks():
+    from benchmarks.report import head_to_head_table
+
+    grouped = {
+        "dmc/cheetah-run": {  # the optimal baseline ahead on every seed
+            "sb3/PG-optimal": [_record("sb3/PG-optimal", s, 0.0, 10.0 + s) for s in range(3)],
+            "sb3/PG-mean": [_record("sb3/PG-mean", s, 0.0, 1.0 + s) for s in range(3)],
+        },
+        "mujoco/Hopper-v5": {  # behind on every seed
+            "sb3/PG-optimal": [_record("sb3/PG-optimal", s, 0.0, 1.0 + s) for s in range(3)],
+            "sb3/PG-mean": [_record("sb3/PG-mean", s, 0.0, 10.0 + s) for s in range(3)],
+        },
+        "mujoco/Swimmer-v5": {  # at another budget than its rival: not compared
+            "sb3/PG-optimal": [_record("sb3/PG-optimal", 0, 0.0, 5.0, 400_000)],
+            "sb3/PG-mean": [_record("sb3/PG-mean", 0, 0.0, 1.0)],
+            "sb3/QVAC": [_record("sb3/QVAC", 0, 0.0, 5.0)],  # no A2C on the task: no row
+        },
+    }
+    lines = head_to_head_table(grouped).splitlines()
+    assert [line for line in lines if line.startswith("| sb3")] == [
+        "| sb3/PG-optimal | sb3/PG-mean | dmc/cheetah-run | 11.0, 11.0 [10.0, 12.0] (3) | 2.0, 2.0 [1.0, 3.0] (3) | "
+        "1.00 [1.00, 1.00] |",
+        "| sb3/PG-optimal | sb3/PG-mean | mujoco/Hopper-v5 | 2.0, 2.0 [1.0, 3.0] (3) | 11.0, 11.0 [10.0, 12.0] (3) | "
+        "0.00 [0.00, 0.00] |",
+    ]
+    assert lines[-1] == "sb3/PG-optimal >= sb3/PG-mean (mean final return) on 1 of 2 tasks."
+    assert head_to_head_table({"mujoco/Swimmer-v5": grouped["mujoco/Swimmer-v5"]}) == ""
+
+
 def test_ours_against_the_built_ins_compares_at_equal_steps_and_names_the_verdict():
     from benchmarks.report import comparison_table
 
