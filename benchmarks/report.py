@@ -30,7 +30,7 @@ import argparse
 import contextlib
 import sys
 import zlib
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -616,7 +616,19 @@ def how_made(records: list[dict[str, Any]]) -> str:
         parts.append(f"{len(at_once[n])} with {'an unknown number of' if n is None else n} run(s) at once{load}")
     if unknown:
         parts.append(f"{unknown} made before the runner recorded it")
-    return "How the records were made: " + "; ".join(parts) + "."
+    return "How the records were made: " + "; ".join(parts) + "." + _processors(made)
+
+
+def _processors(made: list[dict[str, Any]]) -> str:
+    """The CPUs the records were made on, e.g. `` CPU: AMD EPYC (5 records); not recorded in 393.``
+    (seconds compare only on the same CPU); "" where no record names one."""
+    counts = Counter(m.get("processor") for m in made)
+    named = [f"{name} ({n} record{'s' if n > 1 else ''})" for name, n in sorted(counts.items(), key=lambda kv: -kv[1])
+             if name is not None]
+    if not named:
+        return ""
+    missing = counts.get(None, 0)
+    return " CPU: " + ", ".join(named) + (f"; not recorded in {missing}" if missing else "") + "."
 
 
 def _budgets(budgets: list[int]) -> str:

@@ -55,6 +55,19 @@ class RunSpec:
         return f"{self.algorithm}|{self.task}|{self.seed}|{self.budget}"
 
 
+def processor() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo; elsewhere what ``platform`` knows): records made on
+    different CPUs differ in their seconds, and at times in their rounding (issue #24)."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def versions() -> dict[str, str]:
     """Versions of the packages a result depends on."""
     from importlib.metadata import PackageNotFoundError, version
@@ -73,8 +86,8 @@ def execute(spec: RunSpec, parallel_runs: int | None = None) -> dict[str, Any]:
     """Run one spec in this process and return its record (errors are recorded, not raised).
 
     The record says how it was made (``made_with``): ``parallel_runs``, the runs its runner ran at
-    once (None: not known, e.g. a Ray task), and the machine's 1-minute load average when it
-    started -- its steps/s and seconds are only comparable with runs made alike."""
+    once (None: not known, e.g. a Ray task), the machine's 1-minute load average when it started
+    and its CPU's ``processor`` -- its steps/s and seconds are only comparable with runs made alike."""
     import torch
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -83,7 +96,8 @@ def execute(spec: RunSpec, parallel_runs: int | None = None) -> dict[str, Any]:
     record: dict[str, Any] = {
         "key": spec.key, "algorithm": spec.algorithm, "task": spec.task, "seed": spec.seed,
         "budget": spec.budget, "schedule": asdict(spec.schedule), "versions": versions(),
-        "made_with": {"parallel_runs": parallel_runs, "load_average_at_start": round(os.getloadavg()[0], 2)},
+        "made_with": {"parallel_runs": parallel_runs, "load_average_at_start": round(os.getloadavg()[0], 2),
+                      "processor": processor()},
     }
     start = time.perf_counter()
     try:

@@ -53,6 +53,7 @@ from typing import Any
 
 from .algorithms import sb3_setup
 from .config import hyperparameters, resolve_policy_kwargs
+from .runner import processor, versions
 from .zoo_settings import parse_zoo_value, zoo_settings
 
 DEFAULT_TASKS = ("mujoco/HalfCheetah-v5", "mujoco/Hopper-v5")
@@ -156,31 +157,12 @@ def table(records: Sequence[RunRecord]) -> str:
 
 def machine() -> dict[str, Any]:
     """The machine the numbers come from."""
-    model = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as info:
-            names = [line.split(":", 1)[1].strip() for line in info if line.startswith("model name")]
-        model = names[0] if names else model
-    except OSError:
-        pass
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    return {"processor": model or platform.machine(), "machine": platform.machine(), "cpu_count": os.cpu_count(),
+    return {"processor": processor(), "machine": platform.machine(), "cpu_count": os.cpu_count(),
             "usable_cpus": usable, "platform": platform.platform(), "python": platform.python_version()}
-
-
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {}
-    for name in ("pg-ext", "stable_baselines3", "sb3_contrib", "gymnasium", "mujoco", "torch", "numpy"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            pass
-    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -512,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> list[RunRecord]:
     info = machine()
     print(f"machine: {info['processor']} ({info['machine']}), {info['cpu_count']} CPUs "
           f"({info['usable_cpus']} usable), {info['platform']}, Python {info['python']}")
-    print("versions: " + ", ".join(f"{k} {v}" for k, v in _versions().items()))
+    print("versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
     print(f"protocol: threshold {_fmt_threshold(args.threshold)}, deterministic evaluation of {args.eval_episodes} "
           f"episodes every {args.eval_every:,} steps (not counted), step cap {args.max_steps:,}"
           + (f", learning-time cap {args.max_seconds:g} s" if args.max_seconds else "")
@@ -597,7 +579,7 @@ def compare_table(paths: Sequence[Path]) -> str:
 
 
 def _write_json(path: Path, records: Sequence[RunRecord], info: dict[str, Any], args: argparse.Namespace) -> None:
-    data = {"machine": info, "versions": _versions(),
+    data = {"machine": info, "versions": versions(),
             "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
             "records": [asdict(r) for r in records]}
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -611,7 +611,7 @@ def test_ray_scaling_splits_an_iteration_and_projects_with_its_model():
 
 def test_records_say_how_they_were_made_and_the_report_says_it():
     from benchmarks.report import how_made
-    from benchmarks.runner import execute
+    from benchmarks.runner import execute, processor
 
     record = execute(RunSpec("random", "lqr/dean", 0, 400, EvalSchedule(every=200, episodes=1, final_episodes=1)),
                      parallel_runs=2)
@@ -619,7 +619,11 @@ def test_records_say_how_they_were_made_and_the_report_says_it():
     old = {"status": "ok"}  # a record from before the runner kept this
     line = how_made([record, record, old])
     assert line.startswith("How the records were made: 2 with 2 run(s) at once, 1-min load at start median ")
-    assert line.endswith("; 1 made before the runner recorded it.")
+    assert line.endswith("; 1 made before the runner recorded it. CPU: " + processor() + " (2 records).")
+    assert record["made_with"]["processor"] == processor() != ""
+    earlier = {"status": "ok", "made_with": {"parallel_runs": 1, "load_average_at_start": 0.5}}  # before the CPU
+    assert how_made([record, earlier]).endswith(f" CPU: {processor()} (1 record); not recorded in 1.")
+    assert "CPU" not in how_made([earlier])
 
 
 def test_torchrl_ppo_and_a2c_run_as_torchrls_own_mujoco_examples():
