@@ -54,7 +54,7 @@ from typing import Any
 from .algorithms import sb3_setup
 from .config import hyperparameters, resolve_policy_kwargs
 from .runner import processor, versions
-from .zoo_settings import parse_zoo_value, zoo_settings
+from .zoo_settings import parse_zoo_value, with_schedules, zoo_settings
 
 DEFAULT_TASKS = ("mujoco/HalfCheetah-v5", "mujoco/Hopper-v5")
 #: --methods name -> (the hyperparameter file's algorithm, the pg_ext.sb3 class)
@@ -325,7 +325,8 @@ def run_method(method: str, task: str, seed: int, *, threshold: float, eval_ever
     if envs_per_worker is not None:
         settings["envs_per_worker"] = envs_per_worker
     cls = getattr(pg_ext.sb3, METHODS[method][1])
-    model = cls(policy, task, n_workers=workers, seed=seed, **settings)
+    # the zoo's "lin_<x>" (a --set value) as its schedule, x times the progress remaining over the step cap
+    model = cls(policy, task, n_workers=workers, seed=seed, **with_schedules(settings))
     eval_env = make_vec_env(task, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
     try:
         return run_protocol(model, eval_env, task=task, method=METHODS[method][1], seed=seed, threshold=threshold,
@@ -426,7 +427,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ars-envs", type=int, default=8, help="sb3-contrib ARS's n_envs (the zoo's file: 1)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="replace one of the YAML's settings of every method run (a Python literal, e.g. "
-                             "--set update='least_squares' --set common_random_numbers=True); repeatable")
+                             "--set update='least_squares' --set common_random_numbers=True; the zoo's lin_<x>, "
+                             "--set noise_std=lin_0.03, is x times the progress remaining over --max-steps); repeatable")
     parser.add_argument("--json", type=Path, default=None, help="write the per-seed records here")
     args = parser.parse_args(argv)
     try:
@@ -446,6 +448,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 _PROTOCOL_KEYS = ("seed", "n_workers", "envs_per_worker", "env", "policy")
 
 
+def _is_linear_schedule(word: str) -> bool:
+    """``lin_0.03``: the zoo's linear schedule (a number after ``lin_``)."""
+    try:
+        float(word.removeprefix("lin_"))
+    except ValueError:
+        return False
+    return word.startswith("lin_")
+
+
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["n_top=8", "update='least_squares'"]`` -> ``{"n_top": 8, "update": "least_squares"}``; a bare word
     is a string, ``dict(...)`` a dict (as the zoo writes keyword sets)."""
@@ -461,9 +472,10 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         try:
             value = parse_zoo_value(text.strip(), f"--set {key}")
         except (ValueError, SyntaxError):
-            if not text.strip().isidentifier():
+            word = text.strip()
+            if not (word.isidentifier() or _is_linear_schedule(word)):
                 raise ValueError(f"--set {key}={text!r}: not a Python literal") from None
-            value = text.strip()  # update=least_squares: a string without quotes
+            value = word  # update=least_squares, noise_std=lin_0.03: a string without quotes
         overrides[key] = value
     return overrides
 

@@ -210,6 +210,21 @@ def test_set_replaces_a_setting_of_every_run_and_the_record_says_so():
     assert record.settings["step_size"] == ttt.hyperparameters("sb3/LSRS", PENDULUM)["step_size"]  # the rest stays
 
 
+def test_set_takes_the_zoos_linear_schedule():
+    """``lin_<x>`` becomes x times the progress remaining (the class refuses the bare string, so a run that
+    learns got the schedule); the record keeps the text."""
+    assert ttt.parse_overrides(["noise_std=lin_0.03"]) == {"noise_std": "lin_0.03"}
+    with pytest.raises(ValueError, match="noise_std='lin_0.0.3': not a Python literal"):
+        ttt.parse_overrides(["noise_std=lin_0.0.3"])
+    with pytest.raises(ValueError, match="noise_std"):
+        import pg_ext.sb3
+
+        pg_ext.sb3.LSRS("LinearPolicy", PENDULUM, noise_std="lin_0.04")
+    record = ttt.run_method("lsrs", PENDULUM, 0, threshold=-1e9, eval_every=PENDULUM_POPULATION,
+                            max_steps=PENDULUM_POPULATION, workers=1, overrides={"noise_std": "lin_0.04"})
+    assert record.settings["noise_std"] == "lin_0.04" and record.reached
+
+
 def test_compare_puts_earlier_runs_side_by_side_in_steps(tmp_path, capsys):
     plain, varied = tmp_path / "plain.json", tmp_path / "varied.json"
     common = ["--tasks", PENDULUM, "--methods", "lsrs", "--threshold", "-1000", "--seeds", "2", "--eval-every", "4000",
