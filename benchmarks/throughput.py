@@ -13,7 +13,9 @@ measured ``--repeats`` times, the rows taken in turn, and its best round shown):
   (worker processes), and on a local Ray cluster when Ray is installed; the workers'
   rate over as many times the limit (issue #24's figure);
 - the same for an MLP policy (2 x 64, tanh; one vmapped torch forward per step);
-- sb3-contrib ARS ``learn`` with its LinearPolicy on the same task and number of envs.
+- sb3-contrib ARS ``learn`` with its LinearPolicy on the same task and number of envs;
+- where the worker processes' time goes: their CPU seconds over the populations' wall time
+  (the rest is waiting for the slowest worker, or lost to the host), Linux only.
 """
 
 from __future__ import annotations
@@ -186,6 +188,38 @@ def interleaved_rates(measures: dict[str, Callable[[], float | None]], rounds: i
     return rates
 
 
+def process_cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (Linux's /proc/<pid>/stat; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            fields = stat.read().rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def worker_busy_shares(evaluator, pop, rounds: int) -> list[tuple[float, float]] | None:
+    """Per population evaluated on ``evaluator``'s worker processes: (their CPU seconds over
+    n_workers x the wall seconds, the least busy worker's CPU seconds over the busiest's).
+
+    Each worker gets its fixed share of the jobs (``split_jobs``), so a population ends with its
+    slowest worker: a busy share under 1 is the time the others waited (or lost to the host), and
+    the second figure says how unequal the workers' work took. None where /proc is not readable."""
+    seeds = np.arange(len(pop.candidates)).reshape(-1, 1)
+    out = []
+    for r in range(rounds):
+        before = [process_cpu_seconds(pid) for pid in evaluator.worker_pids]
+        start = time.perf_counter()
+        evaluator.evaluate(pop, 1, seeds + 1000 * (r + 1))
+        wall = time.perf_counter() - start
+        after = [process_cpu_seconds(pid) for pid in evaluator.worker_pids]
+        if None in before or None in after:
+            return None
+        busy = [b - a for a, b in zip(before, after)]
+        out.append((sum(busy) / (len(busy) * wall), min(busy) / max(busy) if max(busy) > 0 else 1.0))
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="mujoco/HalfCheetah-v5")
@@ -222,6 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     heads = {"linear": make_linear_head(probe.observation_space, probe.action_space)}
     if not args.no_mlp:
         heads["MLP 2x64"] = mlp_head(probe)
+    evaluators_by_row = {}
     with contextlib.ExitStack() as pools:
         for name, head in heads.items():
             pop = population(head, args.directions)
@@ -244,11 +279,15 @@ def main(argv: list[str] | None = None) -> None:
                                                          ray_init_kwargs={"num_cpus": args.workers})))
                 except ImportError:
                     measures["LSRS evaluation on Ray (not installed: pip install 'pg-ext[ray]')"] = lambda: None
+            evaluators_by_row.update(evaluators)
             for row, evaluator in evaluators.items():
                 evaluator_steps_per_second(evaluator, pop, 1)  # its first, untimed, round: workers warm up
                 measures[row] = lambda evaluator=evaluator, pop=pop: evaluator_steps_per_second(evaluator, pop, 1,
                                                                                                warm_up=False)
         rates = interleaved_rates(measures, args.repeats)
+        multi_row = f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs"
+        shares = (worker_busy_shares(evaluators_by_row[multi_row], population(heads["linear"], args.directions),
+                                     args.repeats) if multi_row in evaluators_by_row else None)
 
     breakdown = step_time_breakdown(args.task, heads["linear"], population(heads["linear"], args.directions),
                                     args.n_envs)
@@ -286,6 +325,12 @@ def main(argv: list[str] | None = None) -> None:
         print(f"LSRS linear, {args.workers} workers / ({args.workers} x limit): {multi / (args.workers * limit):.2f} "
               f"(best rounds; per round, median {np.median(per_round):.2f}); "
               f"/ ({args.workers} processes stepping at once): {multi / best[together_name]:.2f}")
+    if shares:
+        busy, balance = (np.array(v) for v in zip(*shares))
+        print(f"{args.workers} worker processes, {len(shares)} populations: their CPU seconds / ({args.workers} x wall) "
+              f"median {np.median(busy):.2f} ({busy.min():.2f}-{busy.max():.2f}); the least busy worker's CPU seconds "
+              f"/ the busiest's median {np.median(balance):.2f} ({balance.min():.2f}-{balance.max():.2f}): with a "
+              "fixed share of the jobs each, a population waits for its slowest worker")
 
 
 if __name__ == "__main__":

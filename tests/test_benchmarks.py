@@ -716,3 +716,26 @@ def test_the_report_names_built_in_rows_whose_records_predate_their_settings_sou
     assert note.startswith("Settings: the records of sb3/PPO (2 of 3), torchrl/A2C (1 of 1) name no settings source")
     assert "sb3/LSRS" not in note
     assert unsourced_builtins({"sb3/PPO": [sourced], "sb3/LSRS": [ours]}) is None
+
+
+def test_throughput_says_how_busy_the_worker_processes_were():
+    """The workers' CPU seconds over n_workers x wall, and the least busy over the busiest, per population."""
+    import os
+
+    from benchmarks.throughput import population, process_cpu_seconds, worker_busy_shares
+    from pg_ext.core.population import ProcessPoolEvaluator, make_linear_head
+    from pg_ext.envs import make_gym_env
+
+    if process_cpu_seconds(os.getpid()) is None:
+        pytest.skip("no /proc here")
+    probe = make_gym_env("classic/Pendulum-v1")
+    head = make_linear_head(probe.observation_space, probe.action_space)
+    pop = population(head, 32)
+    with ProcessPoolEvaluator("classic/Pendulum-v1", head, n_workers=2, envs_per_worker=2) as evaluator:
+        pids = evaluator.worker_pids
+        assert len(set(pids)) == 2 and os.getpid() not in pids
+        shares = worker_busy_shares(evaluator, pop, rounds=2)
+    assert len(shares) == 2
+    for busy, balance in shares:
+        # CPU time is counted in clock ticks (10 ms), so a fully busy worker may read a little above 1
+        assert 0 < busy <= 1.2 and 0 < balance <= 1

@@ -214,7 +214,7 @@ def test_set_takes_the_zoos_linear_schedule():
     """``lin_<x>`` becomes x times the progress remaining (the class refuses the bare string, so a run that
     learns got the schedule); the record keeps the text."""
     assert ttt.parse_overrides(["noise_std=lin_0.03"]) == {"noise_std": "lin_0.03"}
-    with pytest.raises(ValueError, match="noise_std='lin_0.0.3': not a Python literal"):
+    with pytest.raises(ValueError, match=r"noise_std='lin_0\.0\.3': not a Python literal"):
         ttt.parse_overrides(["noise_std=lin_0.0.3"])
     with pytest.raises(ValueError, match="noise_std"):
         import pg_ext.sb3

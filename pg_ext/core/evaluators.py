@@ -612,6 +612,11 @@ class ProcessPoolEvaluator:
             self.close()
             raise
 
+    @property
+    def worker_pids(self) -> list[int]:
+        """The worker processes' pids, in worker order (a replaced worker's successor takes its place)."""
+        return [proc.pid for proc, _ in self._workers]
+
     # -- worker lifecycle
 
     def _start(self):
