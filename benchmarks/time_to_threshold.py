@@ -476,6 +476,8 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             if not (word.isidentifier() or _is_linear_schedule(word)):
                 raise ValueError(f"--set {key}={text!r}: not a Python literal") from None
             value = word  # update=least_squares, noise_std=lin_0.03: a string without quotes
+        if isinstance(value, str) and value.startswith("lin_") and not _is_linear_schedule(value):
+            raise ValueError(f"--set {key}={value!r}: lin_ takes a number (the zoo's linear schedule, e.g. lin_0.03)")
         overrides[key] = value
     return overrides
 

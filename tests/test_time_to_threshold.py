@@ -216,6 +216,8 @@ def test_set_takes_the_zoos_linear_schedule():
     assert ttt.parse_overrides(["noise_std=lin_0.03"]) == {"noise_std": "lin_0.03"}
     with pytest.raises(ValueError, match=r"noise_std='lin_0\.0\.3': not a Python literal"):
         ttt.parse_overrides(["noise_std=lin_0.0.3"])
+    with pytest.raises(ValueError, match=r"--set noise_std='lin_abc': lin_ takes a number"):
+        ttt.parse_overrides(["noise_std=lin_abc"])
     with pytest.raises(ValueError, match="noise_std"):
         import pg_ext.sb3
 
