@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     heads = {"linear": make_linear_head(probe.observation_space, probe.action_space)}
     if not args.no_mlp:
         heads["MLP 2x64"] = mlp_head(probe)
-    evaluators_by_row = {}
+    multi_linear = None  # the linear policy's worker-process pool, whose workers' busy time is measured last
     with contextlib.ExitStack() as pools:
         for name, head in heads.items():
             pop = population(head, args.directions)
@@ -279,15 +279,15 @@ def main(argv: list[str] | None = None) -> None:
                                                          ray_init_kwargs={"num_cpus": args.workers})))
                 except ImportError:
                     measures["LSRS evaluation on Ray (not installed: pip install 'pg-ext[ray]')"] = lambda: None
-            evaluators_by_row.update(evaluators)
+            multi_linear = evaluators.get(f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs",
+                                          multi_linear)
             for row, evaluator in evaluators.items():
                 evaluator_steps_per_second(evaluator, pop, 1)  # its first, untimed, round: workers warm up
                 measures[row] = lambda evaluator=evaluator, pop=pop: evaluator_steps_per_second(evaluator, pop, 1,
                                                                                                warm_up=False)
         rates = interleaved_rates(measures, args.repeats)
-        multi_row = f"LSRS evaluation, linear, {args.workers} worker processes x {args.n_envs} envs"
-        shares = (worker_busy_shares(evaluators_by_row[multi_row], population(heads["linear"], args.directions),
-                                     args.repeats) if multi_row in evaluators_by_row else None)
+        shares = (None if multi_linear is None else
+                  worker_busy_shares(multi_linear, population(heads["linear"], args.directions), args.repeats))
 
     breakdown = step_time_breakdown(args.task, heads["linear"], population(heads["linear"], args.directions),
                                     args.n_envs)

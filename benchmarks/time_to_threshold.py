@@ -54,7 +54,7 @@ from typing import Any
 from .algorithms import sb3_setup
 from .config import hyperparameters, resolve_policy_kwargs
 from .runner import processor, versions
-from .zoo_settings import parse_zoo_value, with_schedules, zoo_settings
+from .zoo_settings import is_linear_schedule, parse_zoo_value, with_schedules, zoo_settings
 
 DEFAULT_TASKS = ("mujoco/HalfCheetah-v5", "mujoco/Hopper-v5")
 #: --methods name -> (the hyperparameter file's algorithm, the pg_ext.sb3 class)
@@ -448,15 +448,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 _PROTOCOL_KEYS = ("seed", "n_workers", "envs_per_worker", "env", "policy")
 
 
-def _is_linear_schedule(word: str) -> bool:
-    """``lin_0.03``: the zoo's linear schedule (a number after ``lin_``)."""
-    try:
-        float(word.removeprefix("lin_"))
-    except ValueError:
-        return False
-    return word.startswith("lin_")
-
-
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["n_top=8", "update='least_squares'"]`` -> ``{"n_top": 8, "update": "least_squares"}``; a bare word
     is a string, ``dict(...)`` a dict (as the zoo writes keyword sets)."""
@@ -473,10 +464,10 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             value = parse_zoo_value(text.strip(), f"--set {key}")
         except (ValueError, SyntaxError):
             word = text.strip()
-            if not (word.isidentifier() or _is_linear_schedule(word)):
+            if not (word.isidentifier() or is_linear_schedule(word)):
                 raise ValueError(f"--set {key}={text!r}: not a Python literal") from None
             value = word  # update=least_squares, noise_std=lin_0.03: a string without quotes
-        if isinstance(value, str) and value.startswith("lin_") and not _is_linear_schedule(value):
+        if isinstance(value, str) and value.startswith("lin_") and not is_linear_schedule(value):
             raise ValueError(f"--set {key}={value!r}: lin_ takes a number (the zoo's linear schedule, e.g. lin_0.03)")
         overrides[key] = value
     return overrides

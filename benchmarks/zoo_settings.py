@@ -151,6 +151,17 @@ def zoo_settings(zoo_algorithm: str, task_id: str) -> tuple[dict[str, Any], str]
     return settings, f"{where} (for {task_id})"
 
 
+def is_linear_schedule(value: Any) -> bool:
+    """``lin_0.03``: the zoo's linear schedule, a number after ``lin_``."""
+    if not (isinstance(value, str) and value.startswith("lin_")):
+        return False
+    try:
+        float(value[len("lin_"):])
+    except ValueError:
+        return False
+    return True
+
+
 def schedule_of(value: Any) -> Any:
     """A ``lin_<x>`` string as the zoo builds it (x times the progress remaining, 1 -> 0); anything else as it is."""
     if isinstance(value, str) and value.startswith("lin_"):
